@@ -31,6 +31,10 @@ def register(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--workers", type=int, default=1, help="simulator processes (one env each)")
     g.add_argument("--image-size", type=int, default=64, help="camera resolution in pixels")
     g.add_argument("--seed", type=int, default=0, help="expert randomness seed")
+    g.add_argument("--scenes", choices=("libero", "sampled"), default="libero",
+                   help="libero: LIBERO's 50 fixed init states (the evaluation scenes); sampled: "
+                        "fresh scenes from the task's placement sampler (indices 1000+), e.g. "
+                        "prompt demos of a test task that leave every evaluation scene unused")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--json", type=Path, default=None, help="also write the per-task table as JSON")
     g.set_defaults(func=_generate)
@@ -57,7 +61,8 @@ def _generate(args) -> int:
     try:
         cfg = GenerateConfig(suite=args.suite, out=args.out, per_task=args.per_task,
                              tasks=args.tasks, split=args.split, workers=args.workers,
-                             image_size=args.image_size, seed=args.seed)
+                             image_size=args.image_size, seed=args.seed,
+                             scenes=args.scenes)
     except (KeyError, ValueError) as exc:
         print(f"robossm demos generate: {exc}", file=sys.stderr)
         return 2

@@ -11,7 +11,7 @@ Pipeline per (task, init state), one simulator per worker process:
    under its final name only when complete).
 
 Layout: ``OUT/<suite>/<task>/demo_<init:03d>`` (a bag directory). Demo i of a task comes from
-init state i; an init state where the expert fails is skipped and the next one is used, so a
+init state i (or, with ``scenes="sampled"``, from sampled scene 1000 + i); an init state where the expert fails is skipped and the next one is used, so a
 run is deterministic for a given seed and a rerun skips the bags that already exist (resume)
 and the init states already known to fail with that seed (``.expert_failures.json``).
 """
@@ -31,6 +31,7 @@ import numpy as np
 
 from robossm_ros.data.episode import CONTROL_RATE_HZ, Episode, EpisodeInfo
 from robossm_ros.sim import suites as _suites
+from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE  # cheap: libero loads on first env
 
 STEP_NS = int(round(1e9 / CONTROL_RATE_HZ))  # 50 ms at 20 Hz
 
@@ -221,6 +222,14 @@ class GenerateConfig:
     """Expert randomness seed (per attempt: seed, task, init state)."""
     max_init_states: int = 50
     """How many of LIBERO's init states may be tried per task."""
+    scenes: str = "libero"
+    """``libero``: LIBERO's 50 fixed init states (0..49), the scenes evaluation starts from;
+    ``sampled``: fresh scenes from the task's placement sampler (indices 1000, 1001, ...), e.g.
+    for prompt demonstrations of a test task that leave all 50 evaluation scenes unused."""
+
+    def scene(self, k: int) -> int:
+        """The scene index of the k-th candidate (0-based) of a task."""
+        return k if self.scenes == "libero" else SAMPLED_SCENE_BASE + k
 
     def __post_init__(self):
         self.out = Path(self.out)
@@ -235,9 +244,14 @@ class GenerateConfig:
         self.tasks = all_tasks
         if self.per_task < 1:
             raise ValueError(f"per_task must be >= 1, got {self.per_task}")
-        if not 1 <= self.per_task <= self.max_init_states <= 50:
+        if self.scenes not in ("libero", "sampled"):
+            raise ValueError(f"scenes must be 'libero' or 'sampled', got {self.scenes!r}")
+        if self.scenes == "libero" and not 1 <= self.per_task <= self.max_init_states <= 50:
             raise ValueError(f"need 1 <= per_task ({self.per_task}) <= max_init_states "
-                             f"({self.max_init_states}) <= 50 (LIBERO has 50 init states per task)")
+                             f"({self.max_init_states}) <= 50 (LIBERO has 50 init states per task;"
+                             f" --scenes sampled draws more)")
+        if self.scenes == "sampled":
+            self.max_init_states = max(self.max_init_states, 2 * self.per_task + 10)
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         if not 8 <= self.image_size <= 1024:
@@ -331,11 +345,11 @@ def generate(cfg: GenerateConfig, writer: Callable | None = None, progress: bool
                 s = state[t]
                 while len(flight) < cfg.workers and s["ok"] + s["flight"] < cfg.per_task:
                     while s["next"] < cfg.max_init_states and (
-                            s["next"] in s["have"] or s["next"] in s["failed"]):
+                            cfg.scene(s["next"]) in s["have"] or cfg.scene(s["next"]) in s["failed"]):
                         s["next"] += 1
                     if s["next"] >= cfg.max_init_states:
                         break
-                    f = runner.submit(run_attempt, cfg.suite, t, s["next"], cfg.seed,
+                    f = runner.submit(run_attempt, cfg.suite, t, cfg.scene(s["next"]), cfg.seed,
                                       cfg.image_size, str(cfg.out), writer)
                     flight[f] = t
                     s["next"] += 1

@@ -26,6 +26,7 @@ from robossm_ros.data.episode import ACTION_DIM
 # LIBERO's camera names for the project's two cameras ("agentview", "wrist").
 _LIBERO_CAMERAS = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
 SETTLE_ACTION = np.array([0.0] * 6 + [-1.0])  # hold still, gripper open
+SAMPLED_SCENE_BASE = 1000  # scene indices from here on are drawn by LIBERO's placement sampler
 
 
 def _quiet():
@@ -186,17 +187,25 @@ class LiberoEnv:
 
     # ------------------------------------------------------------------ episode
     def reset(self, init_state_index: int) -> dict:
-        """Start an episode from LIBERO init state ``init_state_index`` (then settle).
+        """Start an episode from scene ``init_state_index`` (then settle).
+
+        ``0 <= i < n_init_states`` is one of LIBERO's fixed init states; ``i >= SAMPLED_SCENE_BASE``
+        (1000) is a fresh scene drawn by the task's own LIBERO placement sampler from the seed
+        ``seed + i`` — the same i always gives the same scene, and sampled scenes never coincide
+        with the fixed init states the benchmark evaluates on (so they can serve as prompt
+        demonstrations of a test task without using up its evaluation scenes).
 
         Returns:
             the canonical observation (see :meth:`observation`).
 
         Raises:
-            IndexError: the index is outside this task's init states.
+            IndexError: the index is neither a fixed init state nor a sampled scene.
         """
         n = self.n_init_states
-        if not isinstance(init_state_index, (int, np.integer)) or not 0 <= init_state_index < n:
-            raise IndexError(f"{self.task_name}: init_state_index must be an int in [0, {n}), "
+        if not isinstance(init_state_index, (int, np.integer)) or not (
+                0 <= init_state_index < n or init_state_index >= SAMPLED_SCENE_BASE):
+            raise IndexError(f"{self.task_name}: init_state_index must be an int in [0, {n}) (LIBERO "
+                             f"init states) or >= {SAMPLED_SCENE_BASE} (sampled scenes), "
                              f"got {init_state_index!r}")
         env = self._build()
         # robosuite/LIBERO placement samplers draw from the global numpy RNG: seed it for a
@@ -207,7 +216,25 @@ class LiberoEnv:
             env.reset()
         finally:
             np.random.set_state(saved)
-        env.set_init_state(self.init_states[init_state_index])
+        # robosuite's gripper integrates its command in ``current_action``, which a soft reset
+        # keeps: left alone, the settle steps would start from wherever the last episode left the
+        # gripper (~1e-4 m of finger travel). Zero it as a fresh env has it, so every start
+        # depends on the scene index only, never on the episodes before it.
+        for robot in env.env.robots:
+            gripper = getattr(robot, "gripper", None)
+            if gripper is not None and hasattr(gripper, "current_action"):
+                gripper.current_action = np.zeros_like(gripper.current_action)
+        if init_state_index < n:
+            env.set_init_state(self.init_states[init_state_index])
+        else:
+            # a soft reset keeps the previous episode's velocities and clock: restore the sampled
+            # poses alone, at rest, so the scene does not depend on what ran before it
+            sim = env.env.sim
+            nq = sim.model.nq
+            state = np.asarray(env.get_sim_state(), dtype=np.float64).copy()
+            state[0] = 0.0
+            state[1 + nq:] = 0.0
+            env.set_init_state(state)
         render = self._render
         if render:  # nobody sees the settle steps: don't render them
             self.set_rendering(False)

@@ -93,6 +93,22 @@ def test_generate_stops_when_init_states_run_out(tmp_path, monkeypatch):
     assert (s.attempts, s.written, s.failed_inits) == (5, 0, [0, 1, 2, 3, 4])
 
 
+def test_sampled_scenes_leave_the_libero_init_states_alone(tmp_path, monkeypatch):
+    run, calls = _fake_attempt(fail={(TASK, 1001)})
+    monkeypatch.setattr(demos, "run_attempt", run)
+    with pytest.raises(ValueError, match="scenes"):
+        GenerateConfig(suite="libero_object", out=tmp_path, scenes="random")
+    # more demos than LIBERO's 50 init states is fine when the scenes are sampled
+    assert GenerateConfig(suite="libero_object", out=tmp_path, per_task=60, scenes="sampled")
+    cfg = GenerateConfig(suite="libero_object", out=tmp_path, tasks=[TASK], per_task=3,
+                         scenes="sampled")
+    (s,) = demos.generate(cfg, writer=_fake_writer, progress=False)
+    assert calls == [(TASK, 1000), (TASK, 1001), (TASK, 1002), (TASK, 1003)]
+    assert demos.existing_demos(tmp_path, "libero_object", TASK) == {1000, 1002, 1003}
+    assert s.failed_inits == [1001]
+    assert demos.demo_path(tmp_path, "libero_object", TASK, 1002).name == "demo_1002"
+
+
 @pytest.mark.sim
 def test_generate_one_real_demo_bag(tmp_path):
     from robossm_ros.data.bagio import read_episode

@@ -129,6 +129,28 @@ def test_resets_are_reproducible_and_states_restore(env):
 
 
 @pytest.mark.sim
+def test_sampled_scenes_are_reproducible_and_new(env):
+    env.set_rendering(False)
+    try:
+        env.reset(1000)
+        a = env.get_sim_state()
+        env.reset(1001)
+        b = env.get_sim_state()
+        env.reset(5)
+        fixed = env.get_sim_state()
+        env.reset(1000)
+        np.testing.assert_array_equal(env.get_sim_state(), a)
+        nq = env.sim.model.nq
+        assert np.abs(a[1:1 + nq] - b[1:1 + nq]).max() > 1e-3  # another placement
+        assert np.abs(a[1:1 + nq] - fixed[1:1 + nq]).max() > 1e-3  # not a LIBERO init state
+        for bad in (env.n_init_states, 999, -1):
+            with pytest.raises(IndexError, match="sampled scenes"):
+                env.reset(bad)
+    finally:
+        env.set_rendering(True)
+
+
+@pytest.mark.sim
 def test_128_px_works():
     with LiberoEnv("libero_object", TASK, image_size=128, cameras=True, settle_steps=2) as e:
         obs = e.reset(1)
