@@ -41,9 +41,10 @@ class OverRosConfig:
     prompt_demos: int = 0
     """N: how many of the bags found form the prompt (sorted by path); 0 = all."""
     episodes: int = 1
-    """K: episodes to run, from init states ``init_state .. init_state + K - 1``."""
-    init_state: int = 0
-    """First LIBERO init state."""
+    """K: episodes to run, from K consecutive LIBERO init states starting at ``init_state``."""
+    init_state: int = -1
+    """First LIBERO init state; -1 = the first from which no prompt bag was recorded, so the policy
+    is never tested on the very scene its prompt shows."""
     max_steps: int = 0
     """Episode limit; 0 = the suite's."""
     image_size: int = 64
@@ -72,9 +73,9 @@ class OverRosConfig:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        if self.prompt_demos < 0 or self.init_state < 0 or self.max_steps < 0:
-            raise ValueError(f"prompt_demos, init_state and max_steps must be >= 0, got "
-                             f"{self.prompt_demos}, {self.init_state}, {self.max_steps}")
+        if self.prompt_demos < 0 or self.init_state < -1 or self.max_steps < 0:
+            raise ValueError(f"prompt_demos and max_steps must be >= 0 and init_state >= -1, got "
+                             f"{self.prompt_demos}, {self.max_steps}, {self.init_state}")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         if not self.prompt_bags:
@@ -98,6 +99,26 @@ def resolve_prompt(cfg: OverRosConfig) -> list[str]:
     return bags
 
 
+def resolve_init_states(cfg: OverRosConfig, bags: list[str]) -> list[int]:
+    """The K init states to run: ``init_state`` onwards, or (-1) from the first one that no prompt
+    bag came from, skipping the prompt's init states."""
+    if cfg.init_state >= 0:
+        return [cfg.init_state + k for k in range(cfg.episodes)]
+    from robossm_ros.data.bagio import summarize_bag
+
+    used = set()
+    for b in bags:
+        info = summarize_bag(b).info
+        if info is not None:
+            used.add(int(info.init_state_index))
+    out, i = [], 0
+    while len(out) < cfg.episodes:
+        if i not in used:
+            out.append(i)
+        i += 1
+    return out
+
+
 def resolve_task(cfg: OverRosConfig) -> str:
     from robossm_ros.sim import suites
 
@@ -117,6 +138,7 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
 
     bags = resolve_prompt(cfg)
     task = resolve_task(cfg)
+    inits = resolve_init_states(cfg, bags)
     with Launcher(install=cfg.install, log_dir=cfg.log_dir) as launch:
         progress(f"domain {launch.domain_id}, node logs in {launch.log_dir}")
         policy = launch.start("policy_node", params={
@@ -126,14 +148,13 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
         bridge = launch.start("sim_bridge_node", params={
             "suite": cfg.suite, "task": task, "image_size": int(cfg.image_size), "seed": int(cfg.seed),
             "max_steps": int(cfg.max_steps), "mode": cfg.mode, "autostart": False,
-            "init_state": int(cfg.init_state), "policy_reset_service": "/policy_node/reset"})
+            "init_state": int(inits[0]), "policy_reset_service": "/policy_node/reset"})
         with Orchestrator(launch.domain_id, [policy, bridge], cfg.video_dir) as orch:
             t0 = time.monotonic()
             orch.wait_ready(cfg.startup_timeout_s)
             progress(f"nodes ready in {time.monotonic() - t0:.1f} s; prompt of {len(bags)} bags; task {task}")
             outcomes = []
-            for k in range(cfg.episodes):
-                init = cfg.init_state + k
+            for k, init in enumerate(inits):
                 out = orch.run_episode(k, init, cfg.episode_timeout_s or _default_timeout(cfg))
                 outcomes.append(out)
                 progress(f"episode {k + 1}/{cfg.episodes} init {init}: success={out['success']} "
@@ -165,9 +186,9 @@ def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
                     max_steps=cfg.max_steps or None)
     outcomes = []
     try:
-        for k in range(cfg.episodes):
+        for k, init in enumerate(resolve_init_states(cfg, bags)):
             recorder = _ActionDigest(policy)
-            out = run_episode(env, recorder, state, cfg.init_state + k, gamma=cfg.gamma,
+            out = run_episode(env, recorder, state, init, gamma=cfg.gamma,
                               partial_credit=partial_credit(cfg.suite))
             out.update(episode=k, actions_sha256=recorder.hexdigest())
             outcomes.append(out)
@@ -233,7 +254,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suite", default="libero_object")
     p.add_argument("--task", default="", help="LIBERO task name (default: the suite's first test task)")
     p.add_argument("--episodes", type=int, default=1, metavar="K")
-    p.add_argument("--init-state", type=int, default=0, help="first LIBERO init state")
+    p.add_argument("--init-state", type=int, default=-1,
+                   help="first LIBERO init state (default: the first no prompt bag came from)")
     p.add_argument("--max-steps", type=int, default=0, help="episode limit (0: the suite's)")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--mode", choices=MODES, default="lockstep")
@@ -274,6 +296,9 @@ def run_from_args(args: argparse.Namespace) -> int:
         return 1
     text = json.dumps(result, indent=2)
     print(text)
+    wins = sum(bool(e["success"]) for e in result["episodes"])
+    progress(f"{result['task']}: {wins}/{len(result['episodes'])} episodes succeeded over ROS "
+             f"({cfg.mode}, prompt of {len(result['prompt'])} bags, mean score {result['mean_score']:.2f})")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(text + "\n")

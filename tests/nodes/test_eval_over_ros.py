@@ -27,3 +27,22 @@ def test_lockstep_over_ros_equals_in_process(ros_install, tiny_checkpoint, promp
     # the two episodes start from different init states: their actions differ, so the hash is a real check
     assert ros["episodes"][0]["actions_sha256"] != ros["episodes"][1]["actions_sha256"]
     assert ros["success_rate"] == local["success_rate"]
+
+
+def test_default_init_states_skip_the_prompt_scenes():
+    """Without --init-state the episodes start where no prompt bag was recorded."""
+    from pathlib import Path
+
+    from robossm_ros.nodes.eval_over_ros import resolve_init_states, resolve_prompt
+
+    root = Path(__file__).resolve().parents[2] / "bags" / "libero_object"
+    task = root / "pick_up_the_cream_cheese_and_place_it_in_the_basket"
+    cfg = OverRosConfig(checkpoint="unused", prompt_bags=[str(task / "demo_001"), str(task / "demo_003")],
+                        episodes=3)
+    assert resolve_init_states(cfg, resolve_prompt(cfg)) == [0, 2, 4]
+    cfg = OverRosConfig(checkpoint="unused", prompt_bags=[str(task)], episodes=2)
+    assert resolve_init_states(cfg, resolve_prompt(cfg)) == [4, 5]
+    cfg = OverRosConfig(checkpoint="unused", prompt_bags=[str(task)], episodes=2, init_state=1)
+    assert resolve_init_states(cfg, resolve_prompt(cfg)) == [1, 2]  # explicit: as asked
+    with pytest.raises(ValueError, match="init_state"):
+        OverRosConfig(checkpoint="unused", prompt_bags=[str(task)], init_state=-2)
