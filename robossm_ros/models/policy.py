@@ -15,6 +15,8 @@ independent copy; for the Transformer the KV cache is shared copy-on-write, so k
 """
 from __future__ import annotations
 
+import warnings
+
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
@@ -213,6 +215,7 @@ class SequencePolicy(nn.Module):
         self.head = nn.Sequential(nn.Linear(config.d_model, config.d_model), nn.SiLU(),
                                   nn.Linear(config.d_model, ACTION_DIM))
         self.normalizer = Normalizer()
+        self.compile_step = False  # torch.compile the encoder of a control step (see set_runtime)
 
     def build_backbone(self, config) -> nn.Module:  # pragma: no cover - every subclass defines it
         raise TypeError(f"{type(self).__name__} must define build_backbone(config): SequencePolicy is the "
@@ -468,7 +471,7 @@ class SequencePolicy(nn.Module):
         if was_training:  # toggling walks every module (~0.4 ms): only when needed
             self.eval()
         try:
-            h = self._embed(av, wr, pr, state.language)  # (1, 1, d_model)
+            h = self._step_embed(av, wr, pr, state.language)  # (1, 1, d_model)
             feats, bb = self.backbone(h, state.backbone, gamma, return_state=True)
             action = self.normalizer.unnormalize_actions(self.head(feats)[0, 0])
         finally:
@@ -481,10 +484,36 @@ class SequencePolicy(nn.Module):
         return {"encoder": count(self.encoder), "backbone": count(self.backbone), "head": count(self.head),
                 "total": count(self)}
 
+    def _step_embed(self, av, wr, pr, language) -> torch.Tensor:
+        """The control step's observation embedding: eager, or torch.compile'd with ``compile_step``."""
+        if not self.compile_step or _COMPILED.get("embed_failed"):
+            return self._embed(av, wr, pr, language)
+        # the unbound function is compiled once per process (guarded per policy), so a deepcopy of the
+        # policy never runs the original's weights
+        if "embed" not in _COMPILED:
+            _COMPILED["embed"] = torch.compile(_embed_step, dynamic=False)
+        try:
+            return _COMPILED["embed"](self, av, wr, pr, language)
+        except Exception as exc:  # noqa: BLE001 - any compiler failure: the same eager code
+            warnings.warn(f"torch.compile of the observation encoder failed ({exc!r}); running eagerly")
+            _COMPILED["embed_failed"] = True
+            return self._embed(av, wr, pr, language)
+
     def set_runtime(self, **options) -> None:
-        """Runtime settings of the backbone's whole-sequence path (e.g. compile=True); no-op if it has none."""
+        """Runtime settings that do not change results: ``compile_step`` compiles the control step's
+        encoder (both models) and, for RoboSSM, its Longhorn step; the backbone's whole-sequence options
+        (e.g. ``compile=True``) go to backbones that have them."""
+        if "compile_step" in options:
+            self.compile_step = bool(options["compile_step"])
         if hasattr(self.backbone, "set_runtime"):
             self.backbone.set_runtime(**options)
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def _embed_step(policy: SequencePolicy, av, wr, pr, language) -> torch.Tensor:
+    return policy._embed(av, wr, pr, language)
 
 
 __all__ = ["PolicyConfig", "PolicyState", "SequencePolicy", "Normalizer", "compute_normalization", "dilate",

@@ -289,3 +289,46 @@ def test_bad_prompts_and_observations_raise(kind):
             p.step(bad, st)
     with pytest.raises(ValueError, match="PolicyState"):
         p.step(o, None)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_compiled_step_encoder_falls_back_to_eager(kind, monkeypatch):
+    """compile_step routes the step's encoder through torch.compile; if compiling fails the step warns
+    once and runs the same eager code (same actions)."""
+    import robossm_ros.models.policy as P
+
+    calls = []
+
+    def broken(fn, **kw):
+        def run(*a, **k):
+            calls.append(1)
+            raise RuntimeError("no compiler here")
+        return run
+
+    import robossm_ros.models.longhorn as LH
+
+    monkeypatch.setattr(P, "_COMPILED", {})
+    monkeypatch.setattr(LH, "_COMPILED", {})  # RoboSSM's Longhorn step compiles (and falls back) too
+    monkeypatch.setattr(torch, "compile", broken)
+    p, ep = make(kind), episode(6, seed=3)
+    p.set_normalization(stats())
+    ref, _ = rollout(p, p.prefill([episode(5, seed=4)]), ep, 4)
+    p.set_runtime(compile_step=True)
+    assert p.compile_step
+    with pytest.warns(UserWarning, match="observation encoder"):
+        got, _ = rollout(p, p.prefill([episode(5, seed=4)]), ep, 4)
+    assert len(calls) == (2 if kind == "robossm" else 1)  # each tried once, then eager for good
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+
+
+@pytest.mark.skipif(not __import__("os").environ.get("ROBOSSM_TEST_COMPILE"),
+                    reason="opt-in (ROBOSSM_TEST_COMPILE=1): torch.compile takes 5-40 s")
+@pytest.mark.parametrize("kind", KINDS)
+def test_compiled_step_equals_eager(kind):
+    p, ep = make(kind), episode(6, seed=3)
+    p.set_normalization(stats())
+    state = p.prefill([episode(5, seed=4)])
+    ref, _ = rollout(p, state, ep, 4)
+    p.set_runtime(compile_step=True)
+    got, _ = rollout(p, state, ep, 4)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
