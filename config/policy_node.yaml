@@ -24,6 +24,9 @@ policy_node:
     # torch.compile the prefill scan (RoboSSM): 5-40 s of compilation on first use, then faster
     # prefill of long prompts. Read-only.
     compile: false
+    # torch.compile the control step (the image encoder, and RoboSSM's Longhorn step), compiled at
+    # start-up (~20-40 s) before the node answers: a steadier, faster step. Read-only.
+    compile_step: false
     # No action is computed from an observation older than this (seconds, by header stamp).
     max_obs_age_s: 0.5
     # Cap on a live recording (~/start_recording .. ~/stop_recording), in control steps.

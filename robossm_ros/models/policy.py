@@ -499,6 +499,21 @@ class SequencePolicy(nn.Module):
             _COMPILED["embed_failed"] = True
             return self._embed(av, wr, pr, language)
 
+    def warm_up_step(self, state: PolicyState | None = None, steps: int = 3) -> float:
+        """Run a few control steps on blank observations (nothing is kept), so that a compiled step
+        compiles now rather than on the first real observation. Returns the seconds it took."""
+        import time
+
+        t0 = time.perf_counter()
+        S = self.config.encoder.image_size
+        blank = np.zeros((S, S, 3), dtype=np.uint8)
+        obs = {"agentview": blank, "wrist": blank, "proprio": np.zeros(PROPRIO_DIM)}
+        s = state if state is not None else self.initial_state(
+            np.zeros(self.config.encoder.language_dim, dtype=np.float32) if self.config.use_language else None)
+        for _ in range(steps):
+            _, s = self.step(obs, s)
+        return time.perf_counter() - t0
+
     def set_runtime(self, **options) -> None:
         """Runtime settings that do not change results: ``compile_step`` compiles the control step's
         encoder (both models) and, for RoboSSM, its Longhorn step; the backbone's whole-sequence options

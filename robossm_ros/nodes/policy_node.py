@@ -112,6 +112,7 @@ class PolicyNode(Node):
         self.declare_parameter("mode", "realtime", ro)
         self.declare_parameter("torch_threads", 1, ro)
         self.declare_parameter("compile", False, ro)
+        self.declare_parameter("compile_step", False, ro)
         self.declare_parameter("prompt_bags", Parameter.Type.STRING_ARRAY,
                                ParameterDescriptor(description="bag files, directories of bags or globs"))
         self.declare_parameter("control_rate_hz", convert.wire_contract().control_rate_hz)
@@ -143,6 +144,11 @@ class PolicyNode(Node):
         if self._p("compile"):
             # torch.compile the whole-sequence (prefill) scan: 5-40 s on first use, faster long prompts
             self.policy.set_runtime(compile=True)
+        if self._p("compile_step"):
+            # torch.compile the control step (encoder, and RoboSSM's Longhorn step): compiled here, before
+            # the services appear, so the first real observation is answered at full speed
+            self.policy.set_runtime(compile_step=True)
+            log.info(f"compiled the control step in {self.policy.warm_up_step():.1f} s")
         self.image_hw = _policy_image_hw(self.policy)  # messages of another size are dropped
         self.prompt = PromptManager(self.policy, self._p("gamma"), self.image_hw)
         log.info(f"loaded {_model_name(self.policy)} from {self._p('checkpoint')} in {time.perf_counter() - t0:.2f} s")

@@ -332,3 +332,15 @@ def test_compiled_step_equals_eager(kind):
     p.set_runtime(compile_step=True)
     got, _ = rollout(p, state, ep, 4)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("variant", ["icil", "mtl"])
+def test_warm_up_step_keeps_nothing(variant):
+    p = make("robossm", variant=variant)
+    p.set_normalization(stats())
+    state = p.prefill([episode(5, seed=4)]) if variant == "icil" else None
+    before = None if state is None else [t.clone() for t in state.backbone.conv + state.backbone.ssm]
+    assert p.warm_up_step(state, steps=2) >= 0
+    if before is not None:
+        after = state.backbone.conv + state.backbone.ssm
+        assert len(before) == len(after) > 0 and all(torch.equal(a, b) for a, b in zip(before, after))
