@@ -285,27 +285,47 @@ def _meta_counts(meta: dict | None, src: Path) -> dict[str, int]:
         raise BagError(f"{src}/metadata.yaml: malformed topics_with_message_count: {exc}") from exc
 
 
-def _select_connections(reader: Reader, src: Path, topics: TopicMap) -> dict[str, list]:
+def _select_connections(reader: Reader, src: Path, topics: TopicMap,
+                        roles: Iterable[str] = ROLES, optional: Iterable[str] = ("demo_info",),
+                        hint: str = "Bags recorded with other topic names need a TopicMap.") -> dict[str, list]:
+    """role -> the bag's connections of that role's topic, for each of ``roles``; a missing topic is
+    an error unless the role is ``optional``, a wrong message type always is."""
     contract = load_contract()
     by_topic: dict[str, list] = {}
     for c in reader.connections:
         by_topic.setdefault(c.topic, []).append(c)
     present = sorted(by_topic)
     chosen = {}
-    for role in ROLES:
+    for role in roles:
         name = topics.resolve(role)
         conns = by_topic.get(name, [])
         if not conns:
-            if role == "demo_info":
+            if role in optional:
                 continue
-            raise BagError(f"{src}: missing topic {name!r} ({role}); the bag has {present}. "
-                           f"Bags recorded with other topic names need a TopicMap.")
+            raise BagError(f"{src}: missing topic {name!r} ({role}); the bag has {present}. {hint}")
         want = contract.topics[role].type
         wrong = sorted({c.msgtype for c in conns} - {want})
         if wrong:
             raise BagError(f"{src}: topic {name!r} ({role}) has type {wrong[0]}, expected {want}")
         chosen[role] = conns
     return chosen
+
+
+def _check_integrity(src: Path, meta: dict | None, counts: dict[str, int], crcs: dict[str, int]) -> None:
+    """Compare what was read (messages and CRC32 per topic) with what metadata.yaml recorded."""
+    # metadata.yaml's counts were written when the recording closed; fewer messages in the
+    # storage file means it was cut short or damaged since.
+    recorded = _meta_counts(meta, src)
+    for topic, n in counts.items():
+        if topic in recorded and n != recorded[topic]:
+            raise BagError(f"{src}: topic {topic!r}: metadata.yaml lists {recorded[topic]} messages "
+                           f"but the storage file holds {n} (truncated or corrupt bag)")
+    sums = ((meta or {}).get("custom_data") or {}).get(CHECKSUM_KEY)
+    if sums:
+        for topic, crc in json.loads(sums).items():
+            if topic in crcs and f"{crcs[topic]:08x}" != crc:
+                raise BagError(f"{src}: topic {topic!r}: message data fails its CRC32 checksum "
+                               f"(corrupt bag: bytes changed since it was written)")
 
 
 def _read_streams(reader: Reader, src: Path, chosen: dict[str, list], meta: dict | None) -> dict[str, _Stream]:
@@ -319,20 +339,46 @@ def _read_streams(reader: Reader, src: Path, chosen: dict[str, list], meta: dict
         crcs[conn.topic] = zlib.crc32(raw, crcs.get(conn.topic, 0))
         s.log_ns.append(log_ns)
         s.msgs.append(store.deserialize_cdr(raw, conn.msgtype))
-    # metadata.yaml's counts were written when the recording closed; fewer messages in the
-    # storage file means it was cut short or damaged since.
-    counts = _meta_counts(meta, src)
-    for role, s in streams.items():
-        if s.topic in counts and len(s.msgs) != counts[s.topic]:
-            raise BagError(f"{src}: topic {s.topic!r}: metadata.yaml lists {counts[s.topic]} messages "
-                           f"but the storage file holds {len(s.msgs)} (truncated or corrupt bag)")
-    sums = ((meta or {}).get("custom_data") or {}).get(CHECKSUM_KEY)
-    if sums:
-        for topic, crc in json.loads(sums).items():
-            if topic in crcs and f"{crcs[topic]:08x}" != crc:
-                raise BagError(f"{src}: topic {topic!r}: message data fails its CRC32 checksum "
-                               f"(corrupt bag: bytes changed since it was written)")
+    _check_integrity(src, meta, {s.topic: len(s.msgs) for s in streams.values()}, crcs)
     return streams
+
+
+def read_raw_messages(path: str | Path, topics: TopicMap | None = None,
+                      roles: Iterable[str] = REQUIRED_ROLES,
+                      hint: str = "Bags recorded with other topic names need a TopicMap."
+                      ) -> tuple[Path, list[tuple[int, str, bytes]]]:
+    """The serialized (CDR) messages of ``roles`` in log-time order, undecoded: what a player
+    republishes byte for byte. The same checks as :func:`read_episode` (missing topic, wrong type,
+    truncated or corrupt storage, message counts and checksums), without decoding.
+
+    Returns:
+        (the bag's location, [(log time ns, role, raw bytes)]).
+
+    Raises:
+        BagError: naming the file and what is wrong (``hint`` is appended to a missing-topic error).
+    """
+    topics = topics or TopicMap()
+    roles = list(roles)
+    loc = _bag_location(Path(path))
+    reader, meta = _open_reader(loc)
+    try:
+        chosen = _select_connections(reader, loc, topics, roles, optional=(), hint=hint)
+        role_of = {id(c): role for role, conns in chosen.items() for c in conns}
+        msgs, counts, crcs = [], {}, {}
+        try:
+            for conn, log_ns, raw in reader.messages(connections=[c for cs in chosen.values() for c in cs]):
+                raw = bytes(raw)
+                counts[conn.topic] = counts.get(conn.topic, 0) + 1
+                crcs[conn.topic] = zlib.crc32(raw, crcs.get(conn.topic, 0))
+                msgs.append((log_ns, role_of[id(conn)], raw))
+        except Exception as exc:
+            raise BagError(f"{loc}: cannot read messages (truncated or corrupt bag): "
+                           f"{type(exc).__name__}: {exc}") from exc
+        _check_integrity(loc, meta, counts, crcs)
+    finally:
+        reader.close()
+    msgs.sort(key=lambda m: m[0])
+    return loc, msgs
 
 
 def _decode_images(s: _Stream, src: Path, role: str, image_size: tuple[int, int] | None) -> np.ndarray:

@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from robossm_ros.data.bagio import BagError, _bag_location
+from robossm_ros.data.bagio import BagError, read_raw_messages
 from robossm_ros.data.contract import REQUIRED_ROLES, TopicMap, load_contract
 
 
@@ -68,44 +68,6 @@ def main(argv: list[str] | None = None) -> int:
     return play(args)
 
 
-def _load(path: Path, topics: TopicMap, roles: list[str]):
-    """(connections by role, [(log_ns, role, raw bytes)] in log order) of the bag."""
-    from rosbags.rosbag2 import Reader
-
-    contract = load_contract()
-    loc = _bag_location(path)
-    try:
-        reader = Reader(loc)
-        reader.open()
-    except Exception as exc:
-        raise BagError(f"{loc}: cannot open bag (truncated or corrupt?): {type(exc).__name__}: {exc}") from exc
-    try:
-        present = sorted({c.topic for c in reader.connections})
-        chosen, role_of = {}, {}
-        for role in roles:
-            name = topics.resolve(role)
-            conns = [c for c in reader.connections if c.topic == name]
-            if not conns:
-                raise BagError(f"{loc}: missing topic {name!r} ({role}); the bag has {present} "
-                               f"(map other names with --topic {role}=TOPIC)")
-            want = contract.topics[role].type
-            wrong = sorted({c.msgtype for c in conns} - {want})
-            if wrong:
-                raise BagError(f"{loc}: topic {name!r} ({role}) has type {wrong[0]}, expected {want}")
-            chosen[role] = conns
-            role_of.update({id(c): role for c in conns})
-        msgs = [(log_ns, role_of[id(conn)], bytes(raw))
-                for conn, log_ns, raw in reader.messages(connections=[c for cs in chosen.values() for c in cs])]
-    except BagError:
-        raise
-    except Exception as exc:
-        raise BagError(f"{loc}: cannot read messages (truncated or corrupt bag): {type(exc).__name__}: {exc}") from exc
-    finally:
-        reader.close()
-    msgs.sort(key=lambda m: m[0])
-    return loc, msgs
-
-
 def _msg_class(ros_type: str):
     pkg, _, name = ros_type.split("/")
     return getattr(importlib.import_module(f"{pkg}.msg"), name)
@@ -118,7 +80,8 @@ def play(args: argparse.Namespace) -> int:
         return 2
     try:
         topics = TopicMap.from_overrides(args.topic)
-        loc, msgs = _load(Path(args.path), topics, list(args.roles))
+        loc, msgs = read_raw_messages(Path(args.path), topics, list(args.roles),
+                                      hint="Map other names with --topic ROLE=TOPIC.")
     except (BagError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
