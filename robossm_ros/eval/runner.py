@@ -18,6 +18,7 @@ from robossm_ros.eval.protocol import Point, ResultsFile, select_init_states, se
 from robossm_ros.eval.rollout import run_episode
 
 _W: dict = {}  # per-worker caches
+ROUND = 5  # episodes per point per round of the job order (see evaluate)
 
 
 def task_bags(bag_root: str | Path, task: str) -> tuple[list[Path], dict[Path, int]]:
@@ -32,6 +33,16 @@ def task_bags(bag_root: str | Path, task: str) -> tuple[list[Path], dict[Path, i
             pool.append(bag)
             init_of[bag] = info.init_state_index if info else -1
     return pool, init_of
+
+
+def in_rounds(jobs: list[tuple], points: list[Point], round_size: int | None = None) -> list[tuple]:
+    """Jobs ``(point, episode, ...)`` in rounds of ``round_size`` (default ROUND) episodes: every point
+    gets its first episodes of a round before any point gets later ones, so an evaluation stopped
+    part-way leaves comparable points (not one model finished and the other unstarted). Within a round,
+    jobs stay grouped by task, so a worker rarely switches simulator."""
+    size = round_size or ROUND
+    order = {pt: k for k, pt in enumerate(dict.fromkeys(points))}
+    return sorted(jobs, key=lambda j: (j[1] // size, j[0].task, order[j[0]], j[1]))
 
 
 def _policy(checkpoint: str, device: str):
@@ -153,6 +164,7 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
                 jobs.append((point, e, init, [str(p) for p in prompt], image_size))
     if not jobs:
         return res
+    jobs = in_rounds(jobs, points)
     ctx = mp.get_context("spawn")
     threads = max(1, (os.cpu_count() or 1) // max(1, workers))
     media_dir = str(Path(results).parent)

@@ -85,3 +85,17 @@ def test_evaluate_in_libero_writes_traceable_results_and_resumes(tmp_path):
     assert len(again.rows) == 2  # nothing re-run
     lines = (tmp_path / "out" / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 2 and json.loads(lines[0])["task"] == TASK
+
+
+def test_jobs_run_in_rounds_so_a_stopped_evaluation_stays_comparable():
+    from robossm_ros.eval.runner import in_rounds
+
+    pts = [Point(m, "ck", "libero_object", t, n) for m in ("robossm", "icrt") for t in ("A", "B") for n in (1, 8)]
+    jobs = [(p, e) for p in pts for e in range(12)]
+    got = in_rounds(jobs, pts, round_size=5)
+    assert sorted(got, key=str) == sorted(jobs, key=str)
+    first = got[: 5 * len(pts)]  # the first round: episodes 0-4 of every point
+    assert {(p, e) for p, e in first} == {(p, e) for p in pts for e in range(5)}
+    tasks = [p.task for p, _ in first]
+    assert tasks == sorted(tasks)  # grouped by task within the round
+    assert [e for p, e in got if p == pts[0]] == list(range(12))  # each point's episodes in order
