@@ -14,6 +14,8 @@ _HELP = {
     "model": f"one of {', '.join(MODEL_TYPES)}",
     "size": "model size preset: cpu (default) or paper",
     "tasks": "training tasks (default: the suite's train split, or every task in the bags)",
+    "grad_clip": "clip the global gradient norm to this before each step (0 = off)",
+    "lr": "peak learning rate of the cosine schedule (paper: 1e-4)",
 }
 
 

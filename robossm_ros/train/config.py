@@ -24,6 +24,7 @@ class TrainConfig:
         batch_size: samples per optimiser step, summed over DDP ranks (paper: 4).
         lr, lr_min: cosine schedule from lr to lr_min over all steps (paper: 1e-4 -> 1e-5).
         weight_decay, betas: AdamW (paper: 1e-4, (0.9, 0.999)).
+        grad_clip: clip the global gradient norm to this before each step (0 = off).
         augment: colour jitter + random masks (paper augmentation) on training samples.
         val_every: epochs between validation passes; ckpt_every: epochs between checkpoints.
         max_batches: cap on optimiser steps per epoch (0 = no cap; for smoke tests).
@@ -47,6 +48,7 @@ class TrainConfig:
     lr_min: float = 1e-5
     weight_decay: float = 1e-4
     betas: tuple[float, float] = (0.9, 0.999)
+    grad_clip: float = 1.0
     augment: bool = True
     val_every: int = 1
     ckpt_every: int = 1
@@ -70,3 +72,5 @@ class TrainConfig:
         if self.image_size < 32:
             raise ValueError(f"image_size={self.image_size}: expected >= 32")
         self.betas = tuple(self.betas)
+        if self.grad_clip < 0:
+            raise ValueError(f"grad_clip={self.grad_clip}: expected >= 0 (0 = off)")

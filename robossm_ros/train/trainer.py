@@ -225,6 +225,9 @@ class Trainer:
                 loss, step_metrics = self._loss_on(list(ks), self.train_set)
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
+                if cfg.grad_clip > 0:  # after DDP's all-reduce: every rank clips the same global gradient
+                    step_metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(
+                        self.policy.parameters(), cfg.grad_clip))
                 self.opt.step()
                 self.step += 1
                 losses.append(step_metrics["global_loss"])
