@@ -136,6 +136,8 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
     from robossm_ros.nodes.launcher import Launcher
     from robossm_ros.nodes.orchestrator import Orchestrator
 
+    from robossm_ros.eval.runner import language_of
+
     bags = resolve_prompt(cfg)
     task = resolve_task(cfg)
     inits = resolve_init_states(cfg, bags)
@@ -144,7 +146,7 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
         policy = launch.start("policy_node", params={
             "checkpoint": str(Path(cfg.checkpoint).resolve()), "prompt_bags": bags,
             "mode": "lockstep" if cfg.mode == "lockstep" else "realtime", "gamma": float(cfg.gamma),
-            "device": cfg.device})
+            "device": cfg.device, "instruction": language_of(cfg.suite, task)})
         bridge = launch.start("sim_bridge_node", params={
             "suite": cfg.suite, "task": task, "image_size": int(cfg.image_size), "seed": int(cfg.seed),
             "max_steps": int(cfg.max_steps), "mode": cfg.mode, "autostart": False,
@@ -180,8 +182,18 @@ def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
 
     bags = resolve_prompt(cfg)
     task = resolve_task(cfg)
+    from robossm_ros.eval.runner import language_of
+
     policy = load_policy(cfg.checkpoint, device=cfg.device)
-    state = policy.prefill([read_episode(b) for b in bags], gamma=cfg.gamma)  # the node's order
+    language = None
+    if policy.config.use_language:  # what the node embeds from its `instruction` parameter
+        from robossm_ros.models.language import embed
+
+        language = embed([language_of(cfg.suite, task)])[0]
+    if policy.config.use_prompts:
+        state = policy.prefill([read_episode(b) for b in bags], gamma=cfg.gamma, language=language)  # node order
+    else:  # MTL: the node ignores prompt bags
+        state = policy.initial_state(language)
     env = LiberoEnv(cfg.suite, task, image_size=cfg.image_size, cameras=True, seed=cfg.seed,
                     max_steps=cfg.max_steps or None)
     outcomes = []

@@ -117,6 +117,9 @@ class PolicyNode(Node):
                                ParameterDescriptor(description="bag files, directories of bags or globs"))
         self.declare_parameter("control_rate_hz", convert.wire_contract().control_rate_hz)
         self.declare_parameter("gamma", 1.0)
+        self.declare_parameter("instruction", "", ParameterDescriptor(
+            description="task instruction for language-conditioned checkpoints (w/ lang, MTL); "
+                        "empty: the first prompt bag's"))
         self.declare_parameter("max_obs_age_s", 0.5)
         self.declare_parameter("record_max_steps", 5000)
         self.declare_parameter("diagnostics_period_s", 1.0)
@@ -131,7 +134,7 @@ class PolicyNode(Node):
         import torch
 
         from robossm_ros.models.checkpoint import load_policy
-        from robossm_ros.nodes.prompt import PromptManager
+        from robossm_ros.nodes.prompt import PromptManager, instruction_embedding
 
         log = self.get_logger()
         if self._p("torch_threads") > 0:
@@ -150,10 +153,18 @@ class PolicyNode(Node):
             self.policy.set_runtime(compile_step=True)
             log.info(f"compiled the control step in {self.policy.warm_up_step():.1f} s")
         self.image_hw = _policy_image_hw(self.policy)  # messages of another size are dropped
-        self.prompt = PromptManager(self.policy, self._p("gamma"), self.image_hw)
-        log.info(f"loaded {_model_name(self.policy)} from {self._p('checkpoint')} in {time.perf_counter() - t0:.2f} s")
         sources = list(self._p("prompt_bags") or [])
-        if sources:
+        language = None
+        if self.policy.config.use_language:
+            language, text = instruction_embedding(self._p("instruction"), sources)
+            log.info(f"language instruction: {text!r}")
+        self.prompt = PromptManager(self.policy, self._p("gamma"), self.image_hw, language=language)
+        log.info(f"loaded {_model_name(self.policy)} from {self._p('checkpoint')} in {time.perf_counter() - t0:.2f} s")
+        if not self.prompt.takes_demos:
+            if sources:
+                log.warning("an MTL checkpoint takes no demonstrations: prompt_bags are not prefilled "
+                            "(only their instruction is used, when `instruction` is empty)")
+        elif sources:
             log.info(f"prompt: {self.prompt.set_sources(sources)}")
         else:
             log.warning("prompt_bags is empty: the policy runs without demonstrations until some are added")
@@ -199,6 +210,9 @@ class PolicyNode(Node):
                     else:
                         msg = self.prompt.set_sources(list(p.value or []))
                     self._prompt_changed(msg)
+                elif p.name == "instruction" and self.policy.config.use_language:
+                    language, text = instruction_embedding(p.value, list(self._p("prompt_bags") or []))
+                    self._prompt_changed(f"instruction {text!r}: " + self.prompt.set_language(language))
                 elif p.name == "gamma" and p.value != self.prompt.gamma:
                     self._prompt_changed(self.prompt.set_gamma(p.value))
                 elif p.name == "max_obs_age_s":

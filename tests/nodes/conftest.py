@@ -43,7 +43,7 @@ def ros_install(tmp_path_factory) -> Path:
 TINY_IMAGE = 32  # the "tiny" preset's image size
 
 
-def make_tiny_checkpoint(path: Path, model_type: str = "robossm", seed: int = 0) -> Path:
+def make_tiny_checkpoint(path: Path, model_type: str = "robossm", seed: int = 0, variant: str = "icil") -> Path:
     """A real, randomly initialised tiny policy saved as a checkpoint (safetensors + JSON)."""
     import torch
 
@@ -52,7 +52,7 @@ def make_tiny_checkpoint(path: Path, model_type: str = "robossm", seed: int = 0)
     from robossm_ros.models.robossm import RoboSSMConfig
 
     torch.manual_seed(seed)
-    config = (RoboSSMConfig if model_type == "robossm" else ICRTConfig).from_name("tiny")
+    config = (RoboSSMConfig if model_type == "robossm" else ICRTConfig).from_name("tiny", variant=variant)
     return save_policy(build_policy(model_type, config), path)
 
 

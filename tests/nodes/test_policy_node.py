@@ -204,3 +204,40 @@ def test_policy_node_bad_checkpoint_exits_with_clear_error(ros_install, prompt_b
         bad = launch.start("policy_node", params={"checkpoint": str(tmp_path / "nope"), "gamma": 1.5})
         bad.proc.wait(60)
         assert bad.proc.returncode == 2 and "gamma (beta-scaling) must be in (0, 1], got 1.5" in bad.log_text()
+
+
+def test_policy_node_serves_an_mtl_language_checkpoint(ros_install, prompt_bags, tmp_path):
+    """An MTL (language-only) checkpoint: the instruction parameter conditions it, prompt bags are
+    not prefilled, and it answers observations like any other."""
+    from sensor_msgs.msg import Image, JointState
+    from std_srvs.srv import Trigger
+
+    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.nodes import convert
+
+    from .conftest import make_tiny_checkpoint
+    from .rosutil import TestNode, wait_for
+
+    ckpt = make_tiny_checkpoint(tmp_path / "mtl", "robossm", variant="mtl")
+    ep = read_episode(prompt_bags[0])
+    c = convert.wire_contract()
+    with Launcher(install=ros_install, log_dir=tmp_path) as launch:
+        node = launch.start("policy_node", params={
+            "checkpoint": str(ckpt), "prompt_bags": [str(prompt_bags[0])], "mode": "lockstep",
+            "instruction": "pick up the ketchup and place it in the basket"})
+        with TestNode(launch.domain_id) as t:
+            actions = []
+            t.node.create_subscription(JointState, "action", lambda m: actions.append(m), 100)
+            pubs = {"agentview": t.node.create_publisher(Image, c.agentview_topic, 10),
+                    "wrist": t.node.create_publisher(Image, c.wrist_topic, 10),
+                    "joint_states": t.node.create_publisher(JointState, c.joint_states_topic, 10)}
+            t.call(Trigger, "/policy_node/reset", timeout_s=120)
+            wait_for(lambda: all(p.get_subscription_count() for p in pubs.values()), 20, "subscriptions")
+            pubs["joint_states"].publish(convert.arrays_to_joint_state(ep.joint_pos[0], ep.gripper[0], 1000))
+            pubs["agentview"].publish(convert.array_to_image(ep.agentview[0], 1000))
+            pubs["wrist"].publish(convert.array_to_image(ep.wrist[0], 1000))
+            wait_for(lambda: actions, 20, "an action from the MTL policy")
+            assert len(actions[0].position) == 7
+        assert node.alive()
+    log = "\n".join(p.read_text(errors="replace") for p in tmp_path.glob("*.log"))
+    assert "pick up the ketchup" in log and "MTL checkpoint takes no demonstrations" in log

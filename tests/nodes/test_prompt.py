@@ -62,3 +62,36 @@ def test_image_size_is_checked(prompt_bags, tmp_path):
         pm.set_sources([str(prompt_bags[0])])
     with pytest.raises(ValueError, match="the policy needs 64x64"):
         pm.add_live(read_episode(prompt_bags[0]))
+
+
+def test_language_checkpoints_w_lang_and_mtl(prompt_bags, tmp_path):
+    """`w/ lang`: the instruction (a parameter, else the first bag's demo_info) conditions the prompt
+    state; MTL: language only, demonstrations are refused with a clear error."""
+    from robossm_ros.nodes.prompt import instruction_embedding, instruction_from_bags
+
+    bag_a = str(prompt_bags[0])
+    ep = read_episode(bag_a)
+    assert instruction_from_bags([bag_a]) == "a synthetic demonstration"
+    from_bag, text = instruction_embedding("", [bag_a])
+    assert text == "a synthetic demonstration" and from_bag.shape == (384,)
+    other, _ = instruction_embedding("pick up the ketchup and place it in the basket", [bag_a])
+    with pytest.raises(ValueError, match="instruction"):
+        instruction_embedding("", [])
+
+    lang = load_policy(make_tiny_checkpoint(tmp_path / "lang", variant="icil-lang"))
+    a = PromptManager(lang, image_size=(32, 32), language=from_bag)
+    a.set_sources([bag_a])
+    b = PromptManager(lang, image_size=(32, 32), language=other)
+    b.set_sources([bag_a])
+    assert not np.allclose(_act(lang, a.fresh_state(), ep), _act(lang, b.fresh_state(), ep))
+    b.set_language(from_bag)  # rebuilt with the other instruction: now the same state
+    np.testing.assert_allclose(_act(lang, a.fresh_state(), ep), _act(lang, b.fresh_state(), ep), rtol=1e-5, atol=1e-6)
+
+    mtl = load_policy(make_tiny_checkpoint(tmp_path / "mtl", model_type="icrt", variant="mtl"))
+    pm = PromptManager(mtl, image_size=(32, 32), language=from_bag)
+    assert not pm.takes_demos and "MTL" in pm.describe()
+    with pytest.raises(ValueError, match="MTL policy"):
+        pm.set_sources([bag_a])
+    with pytest.raises(ValueError, match="MTL policy"):
+        pm.add_live(ep)
+    assert np.all(np.isfinite(_act(mtl, pm.fresh_state(), ep)))
