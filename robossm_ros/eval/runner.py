@@ -87,10 +87,14 @@ def language_of(suite: str, task: str) -> str:
     return LiberoEnv(suite, task, cameras=False).language  # builds no simulator
 
 
-def _init_worker(threads: int) -> None:
+def _init_worker(threads: int, parent_pid: int | None = None) -> None:
     import torch
 
     torch.set_num_threads(threads)
+    if parent_pid is not None:  # a pool worker: end with the evaluation that started it
+        from robossm_ros.workers import die_with_parent
+
+        die_with_parent(parent_pid)
 
 
 def _job(args) -> tuple[int, dict]:
@@ -193,7 +197,7 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
                 _W.pop(key).close()
             _W.clear()
     else:
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(threads,)) as pool:
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(threads, os.getpid())) as pool:
             for job_id, outcome in pool.imap_unordered(_job, payload):
                 record(job_id, outcome)
     bar.close()

@@ -184,7 +184,10 @@ def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_s
             if writer is None:
                 from robossm_ros.data.bagio import write_episode as writer
             path = demo_path(out, suite, task, init_state_index)
-            writer(path, episode)
+            try:
+                writer(path, episode)
+            except FileExistsError:  # another run wrote the same demo meanwhile (bags are atomic): keep it
+                result.note = f"{path.name} appeared while this attempt ran; kept the existing bag"
             result.written = path
         finally:
             env.set_rendering(False)
@@ -288,7 +291,10 @@ class _Runner:
         self.pool = None
         if workers > 1:
             os.environ.setdefault("MUJOCO_GL", "egl")  # inherited by spawned workers
-            self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+            from robossm_ros.workers import die_with_parent
+
+            self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                            initializer=die_with_parent, initargs=(os.getpid(),))
         self.workers = workers
 
     def submit(self, fn, *args, **kwargs) -> Future:

@@ -157,3 +157,60 @@ def test_cli_lists_suites_and_rejects_bad_arguments(capsys, tmp_path):
     assert "not in suite" in capsys.readouterr().err
     assert main(["demos", "generate", "--suite", "libero_object", "--per-task", "0",
                  "--out", str(tmp_path)]) == 2
+
+
+def test_a_demo_written_meanwhile_by_another_run_is_kept(tmp_path, monkeypatch):
+    """Two runs on one directory (e.g. a stopped run's orphaned worker): the loser keeps the bag."""
+    from robossm_ros.sim import experts
+
+    class Rollout:
+        success, steps, actions = True, 3, np.zeros((3, 7))
+
+    env = type("E", (), {"cameras": False, "set_rendering": lambda self, on: None})()
+    monkeypatch.setattr(demos, "_env_for", lambda *a: env)
+    monkeypatch.setattr(experts, "expert_for", lambda env: None)
+    monkeypatch.setattr(experts, "run_expert", lambda *a: Rollout())
+    monkeypatch.setattr(demos, "record_replay", lambda *a: "episode")
+
+    def lost_the_race(path, episode):
+        raise FileExistsError(f"{path}: a bag already exists there")
+
+    r = demos.run_attempt("libero_object", TASK, 1000, 0, out=str(tmp_path), writer=lost_the_race, cameras=False)
+    assert r.success and r.written == demos.demo_path(tmp_path, "libero_object", TASK, 1000)
+    assert "kept the existing bag" in r.note
+
+
+def test_pool_workers_end_with_their_parent(tmp_path):
+    """A killed generate/eval run leaves no orphaned simulator worker behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = ("import os, sys, time\n"
+            "from concurrent.futures import ProcessPoolExecutor\n"
+            "from multiprocessing import get_context\n"
+            "from robossm_ros.workers import die_with_parent\n"
+            "pool = ProcessPoolExecutor(1, mp_context=get_context('spawn'), initializer=die_with_parent,\n"
+            "                           initargs=(os.getpid(),))\n"
+            "print(pool.submit(os.getpid).result(), flush=True)\n"
+            "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        # a zombie (exited, not yet reaped by init) also counts as gone
+        with open(f"/proc/{worker}/stat") as f:
+            if f.read().split(")")[-1].split()[0] == "Z":
+                break
+        time.sleep(0.2)
+    else:
+        os.kill(worker, signal.SIGKILL)
+        raise AssertionError("the worker outlived its killed parent")
