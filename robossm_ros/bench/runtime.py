@@ -52,6 +52,10 @@ class RuntimeRow:
     roofline_s: float
     backbone_roofline_s: float
     """prefill_gflop and backbone_gflop at the measured sgemm peak: the fastest the machine could do them."""
+    backbone_step_mb: float = 0.0
+    """Bytes one backbone step must read at least: every backbone weight once, plus the state (Longhorn's
+    conv + SSM state; ICRT's keys and values of every past token). A batch-1 step is bound by this
+    memory traffic, not by arithmetic, so the ratio of two models' step_mb bounds their step-time ratio."""
 
 
 def measure_matmul_peak(repeats: int = 5) -> dict:
@@ -117,6 +121,17 @@ def _gflop(policy: SequencePolicy, prompt: list[Episode], h: torch.Tensor) -> tu
             policy.set_runtime(compile=opts.compile)
     attn = _attention_gflop(policy, 0, h.shape[1])
     return total + attn, bb + attn
+
+
+def step_traffic_mb(policy: SequencePolicy, state) -> float:
+    """MB a one-token backbone step reads at least from ``state`` (see RuntimeRow.backbone_step_mb)."""
+    weights = sum(p.numel() * p.element_size() for p in policy.backbone.parameters())
+    st = state.backbone
+    if hasattr(st, "k") and hasattr(st, "length"):  # ICRT's KV cache: the used slots of K and V
+        kv = 2 * st.k[:, :, :, :st.length].numel() * st.k.element_size()
+    else:  # Longhorn: conv windows and SSM states
+        kv = sum(t.numel() * t.element_size() for t in (*st.conv, *st.ssm))
+    return (weights + kv) / 1e6
 
 
 def _timed(fn):
@@ -192,7 +207,8 @@ def bench_models(policies: dict[str, SequencePolicy], pool: list[Episode], promp
             backbone_step_ms_median=float(np.median(bb_ms)), backbone_step_ms_p99=float(np.percentile(bb_ms, 99)),
             backbone_total_s=bb_s + float(bb_ms.sum() / 1e3), prompt_steps=int(emb[k].shape[1]),
             prefill_encode_s=statistics.median(enc[k]), prefill_backbone_s=bb_s, prefill_gflop=total_gflop,
-            backbone_gflop=bb_gflop, roofline_s=total_gflop / peak_gflops, backbone_roofline_s=bb_gflop / peak_gflops))
+            backbone_gflop=bb_gflop, roofline_s=total_gflop / peak_gflops, backbone_roofline_s=bb_gflop / peak_gflops,
+            backbone_step_mb=step_traffic_mb(policies[name], state[k])))
     return rows
 
 
@@ -224,6 +240,10 @@ def format_table(rows: list[RuntimeRow], peak: float) -> str:
                          f"{b.backbone_step_ms_median / a.backbone_step_ms_median:.2f}x, prefill "
                          f"{b.prefill_backbone_s / a.prefill_backbone_s:.2f}x, total "
                          f"{b.backbone_total_s / a.backbone_total_s:.2f}x")
+            if a.backbone_step_mb and b.backbone_step_mb:
+                lines.append(f"{'':>3} memory traffic per backbone step: ICRT {b.backbone_step_mb:.1f} MB, RoboSSM "
+                             f"{a.backbone_step_mb:.1f} MB -> a batch-1 (memory-bound) step ratio of at most "
+                             f"~{b.backbone_step_mb / a.backbone_step_mb:.1f}x")
     first, last = by.get(("robossm", ns[0])), by.get(("robossm", ns[-1]))
     if first and last and len(ns) > 1:
         lines.append(f"RoboSSM step(N={ns[-1]})/step(N={ns[0]}): {last.step_ms_median / first.step_ms_median:.2f} "

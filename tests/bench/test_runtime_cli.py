@@ -26,7 +26,26 @@ def test_runtime_writes_rows_for_both_models(tmp_path, capsys):
         assert r["prompt_steps"] == 5 * r["prompt_demos"]
         assert r["prefill_gflop"] > r["backbone_gflop"] > 0
     text = capsys.readouterr().out
-    assert "ICRT/RoboSSM" in text and "roofline" in text
+    assert "ICRT/RoboSSM" in text and "roofline" in text and "memory traffic per backbone step" in text
+    by = {(r["model"], r["prompt_demos"]): r for r in rows}
+    # ICRT's step reads its KV cache, which grows with the prompt; RoboSSM's state does not grow
+    assert by["icrt", 3]["backbone_step_mb"] > by["icrt", 1]["backbone_step_mb"]
+    assert by["robossm", 3]["backbone_step_mb"] == by["robossm", 1]["backbone_step_mb"] > 0
+
+
+def test_step_traffic_counts_weights_and_the_used_kv_cache():
+    import torch
+
+    from robossm_ros.bench.runtime import random_episodes, step_traffic_mb
+    from robossm_ros.models import ICRTConfig, ICRTPolicy
+
+    p = ICRTPolicy(ICRTConfig.from_name("tiny")).eval()
+    c = p.config
+    state = p.prefill(random_episodes(2, 7, c.encoder.image_size, 0))
+    weights = sum(t.numel() * 4 for t in p.backbone.parameters())
+    kv = 2 * c.n_layer * c.d_model * 14 * 4  # K and V of 14 tokens per layer, float32
+    assert step_traffic_mb(p, state) == pytest.approx((weights + kv) / 1e6)
+    assert torch.is_tensor(state.backbone.k)
 
 
 def test_scan_and_roofline_subcommands(tmp_path, capsys):
