@@ -14,6 +14,9 @@ policy_node:
     # lockstep: answer each observation triple exactly once (with sim_bridge_node mode lockstep).
     mode: realtime
     control_rate_hz: 20.0
+    # Task instruction, for language-conditioned checkpoints only (`w/ lang`, MTL); empty = the one
+    # recorded in the first prompt bag. Settable at run time (the prompt is prefilled again).
+    instruction: ""
     # Test-time beta-scaling of the Longhorn step size, in (0, 1] (1 = as trained).
     gamma: 1.0
     # Torch device: cpu, cuda, cuda:N. Read-only.
