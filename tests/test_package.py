@@ -78,3 +78,16 @@ def test_installed_executables_resolve_like_ros2_run():
     out = subprocess.run([str(prefix / "lib" / "robossm_ros" / "robossm"), "--help"],
                          capture_output=True, text=True, check=True).stdout
     assert "bench" in out
+
+
+def test_example_node_parameters_match_the_declared_ones():
+    """config/policy_node.yaml documents exactly the parameters policy_node declares."""
+    import re
+    from pathlib import Path
+
+    import yaml
+
+    root = Path(__file__).resolve().parents[1]
+    example = yaml.safe_load((root / "config" / "policy_node.yaml").read_text())["policy_node"]["ros__parameters"]
+    declared = set(re.findall(r'declare_parameter\("(\w+)"', (root / "robossm_ros/nodes/policy_node.py").read_text()))
+    assert set(example) == declared
