@@ -1,6 +1,7 @@
 """Policy checkpoints: a directory with ``model.safetensors`` (weights) and ``config.json`` (model type,
 config fields, normalisation statistics, format and package version). No pickle anywhere.
 
+``path`` may also be ``pretrained:NAME``, a checkpoint shipped inside the package (robossm_ros/pretrained/).
 ``load_policy(path)`` rebuilds the right model (RoboSSM, ICRT, or their MTL / language variants, which are
 config flags) and checks every key, shape and dtype against the file, failing with an error that names the
 file and the key.
@@ -81,7 +82,23 @@ def save_policy(policy: SequencePolicy, path, extra: dict | None = None) -> Path
     return path
 
 
-def _resolve(path) -> Path:
+PRETRAINED_PREFIX = "pretrained:"
+PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "pretrained"
+
+
+def pretrained_names() -> list[str]:
+    """The checkpoints shipped with the package (``pretrained:NAME`` loads one)."""
+    return sorted(p.name for p in PRETRAINED_DIR.iterdir() if (p / CONFIG_FILE).is_file()) \
+        if PRETRAINED_DIR.is_dir() else []
+
+
+def resolve_checkpoint(path) -> Path:
+    """The checkpoint directory of ``path`` (a directory, one of its two files, or ``pretrained:NAME``)."""
+    if isinstance(path, str) and path.startswith(PRETRAINED_PREFIX):
+        name = path[len(PRETRAINED_PREFIX):]
+        if name not in pretrained_names():
+            raise CheckpointError(f"{path}: no such shipped checkpoint; shipped: {pretrained_names()}")
+        path = PRETRAINED_DIR / name
     path = Path(path)
     if path.is_file() and path.name in (WEIGHTS_FILE, CONFIG_FILE):
         path = path.parent
@@ -95,7 +112,7 @@ def _resolve(path) -> Path:
 
 def read_checkpoint_info(path) -> dict:
     """The parsed and checked ``config.json`` of a checkpoint (without loading weights)."""
-    cfg_path = _resolve(path) / CONFIG_FILE
+    cfg_path = resolve_checkpoint(path) / CONFIG_FILE
     try:
         meta = json.loads(cfg_path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -126,7 +143,7 @@ def load_policy(path, device: str | torch.device = "cpu") -> SequencePolicy:
         CheckpointError (a ValueError): missing file, bad JSON, missing/unknown key, other format version,
             missing or unexpected weight, shape or dtype mismatch, corrupt weights file; naming file and key.
     """
-    root = _resolve(path)
+    root = resolve_checkpoint(path)
     meta = read_checkpoint_info(root)
     cfg_path, w_path = root / CONFIG_FILE, root / WEIGHTS_FILE
     config_cls = MODEL_TYPES[meta["model_type"]][0]
@@ -171,7 +188,7 @@ def load_policy(path, device: str | torch.device = "cpu") -> SequencePolicy:
 
 def checkpoint_digest(path) -> str:
     """sha256 of a checkpoint's weights and config (for results files that must trace to a checkpoint)."""
-    root = _resolve(path)
+    root = resolve_checkpoint(path)
     h = hashlib.sha256()
     for name in (CONFIG_FILE, WEIGHTS_FILE):
         h.update((root / name).read_bytes())

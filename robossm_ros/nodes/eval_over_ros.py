@@ -133,6 +133,7 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
         RuntimeError: a node died or did not come up (with the tail of its log).
         TimeoutError: an episode did not finish within its time limit.
     """
+    from robossm_ros.models.checkpoint import resolve_checkpoint
     from robossm_ros.nodes.launcher import Launcher
     from robossm_ros.nodes.orchestrator import Orchestrator
 
@@ -144,7 +145,7 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
     with Launcher(install=cfg.install, log_dir=cfg.log_dir) as launch:
         progress(f"domain {launch.domain_id}, node logs in {launch.log_dir}")
         policy = launch.start("policy_node", params={
-            "checkpoint": str(Path(cfg.checkpoint).resolve()), "prompt_bags": bags,
+            "checkpoint": str(resolve_checkpoint(cfg.checkpoint).resolve()), "prompt_bags": bags,
             "mode": "lockstep" if cfg.mode == "lockstep" else "realtime", "gamma": float(cfg.gamma),
             "device": cfg.device, "instruction": language_of(cfg.suite, task)})
         bridge = launch.start("sim_bridge_node", params={

@@ -165,3 +165,11 @@ def test_unserialisable_extra_writes_nothing(tmp_path):
     with pytest.raises(TypeError):
         save_policy(policy("icrt"), tmp_path / "x", extra={"bad": object()})
     assert not (tmp_path / "x" / WEIGHTS_FILE).exists()
+
+
+def test_unknown_pretrained_name_lists_the_shipped_ones():
+    from robossm_ros.models.checkpoint import pretrained_names
+
+    with pytest.raises(CheckpointError, match=r"pretrained:nope: no such shipped checkpoint; shipped: \["):
+        load_policy("pretrained:nope")
+    assert isinstance(pretrained_names(), list)
