@@ -113,9 +113,13 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(vars(args) | {"suite": suite, "tasks": tasks}, indent=1, default=str))
     partial = preset.partial_credit if preset else suites.get_suite(suite).partial_credit
-    res = evaluate(points, args.bags, out / "episodes.jsonl", episodes=args.episodes, workers=args.workers,
-                   device=args.device, max_steps=args.max_steps, partial_credit=partial,
-                   videos=args.videos, tsne=args.tsne or (preset.tsne if preset else 0))
+    try:
+        res = evaluate(points, args.bags, out / "episodes.jsonl", episodes=args.episodes, workers=args.workers,
+                       device=args.device, max_steps=args.max_steps, partial_credit=partial,
+                       videos=args.videos, tsne=args.tsne or (preset.tsne if preset else 0))
+    except (ValueError, FileNotFoundError) as exc:  # too few bags / init states, a bad bag or checkpoint
+        print(f"robossm eval: {exc}", file=sys.stderr)
+        return 1
     return _write_report(res.rows, x, title, out)
 
 

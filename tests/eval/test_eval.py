@@ -99,3 +99,15 @@ def test_jobs_run_in_rounds_so_a_stopped_evaluation_stays_comparable():
     tasks = [p.task for p, _ in first]
     assert tasks == sorted(tasks)  # grouped by task within the round
     assert [e for p, e in got if p == pts[0]] == list(range(12))  # each point's episodes in order
+
+
+def test_cli_too_few_prompt_bags_is_a_clear_error(tmp_path, capsys):
+    from robossm_ros.cli import main
+
+    ckpt = save_policy(RoboSSMPolicy(RoboSSMConfig.from_name("tiny")), tmp_path / "ck")
+    (tmp_path / "bags").mkdir()
+    rc = main(["eval", "--checkpoint", f"m={ckpt}", "--bags", str(tmp_path / "bags"), "--tasks", TASK,
+               "--prompt-demos", "2", "--seeds", "0", "--episodes", "1", "--out", str(tmp_path / "out")])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert f"robossm eval: task {TASK!r}: 0 demonstration bags available, prompt_demos=2" in err
