@@ -108,6 +108,10 @@ def test_cli_too_few_prompt_bags_is_a_clear_error(tmp_path, capsys):
     (tmp_path / "bags").mkdir()
     rc = main(["eval", "--checkpoint", f"m={ckpt}", "--bags", str(tmp_path / "bags"), "--tasks", TASK,
                "--prompt-demos", "2", "--seeds", "0", "--episodes", "1", "--out", str(tmp_path / "out")])
+    assert rc == 1 and "no rosbag2 bags found" in capsys.readouterr().err
+    bagio.write_episode(tmp_path / "bags" / "other", synthetic_episode(steps=5, image_size=32, seed=1))
+    rc = main(["eval", "--checkpoint", f"m={ckpt}", "--bags", str(tmp_path / "bags"), "--tasks", TASK,
+               "--prompt-demos", "2", "--seeds", "0", "--episodes", "1", "--out", str(tmp_path / "out")])
     assert rc == 1
     err = capsys.readouterr().err
     assert f"robossm eval: task {TASK!r}: 0 demonstration bags available, prompt_demos=2" in err
