@@ -37,6 +37,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="torch threads for the in-process prefill (default 1, as policy_node's torch_threads)")
     parser.add_argument("--compile", action="store_true",
                         help="torch.compile the prefill scan (the warm-up call then includes compilation)")
+    parser.add_argument("--compile-step", action="store_true",
+                        help="policy_node compile_step: torch.compile its control step (compiled at start-up)")
     parser.add_argument("--install", default=None, help="colcon install base (default: $ROBOSSM_INSTALL or ./install)")
     parser.add_argument("--out", default=None, help="write the figures as JSON here too")
     parser.set_defaults(func=run)
@@ -85,8 +87,40 @@ def bench_prefill(checkpoint: str, bags: list[str], counts: list[int], repeat: i
             "rows": rows}
 
 
+def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, steps: int = 200,
+                       compile_step: bool = False) -> float:
+    """Median ``policy.step`` time in this process (1 thread, as the node): what the node's own step
+    latency is compared with."""
+    import time
+
+    import numpy as np
+    import torch
+
+    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.eval.rollout import policy_obs
+    from robossm_ros.models.checkpoint import load_policy
+
+    torch.set_num_threads(1)
+    policy = load_policy(checkpoint)
+    if compile_step:
+        policy.set_runtime(compile_step=True)
+    eps = [read_episode(p) for p in paths[:prompt_demos]]
+    state = policy.prefill(eps)
+    ep = eps[0]
+    policy.warm_up_step(state)
+    times = []
+    for t in range(steps):
+        k = t % len(ep)
+        obs = policy_obs({"agentview": ep.agentview[k], "wrist": ep.wrist[k], "joint_pos": ep.joint_pos[k],
+                          "gripper": ep.gripper[k]})
+        t0 = time.perf_counter()
+        _, state = policy.step(obs, state)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
 def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str, duration_s: float,
-                  rate_hz: float, device: str, install: str | None) -> dict:
+                  rate_hz: float, device: str, install: str | None, compile_step: bool = False) -> dict:
     """Latency and rate against a policy_node process in ``mode``."""
     import numpy as np
 
@@ -100,7 +134,7 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     with Launcher(install=install) as launch:
         node = launch.start("policy_node", params={
             "checkpoint": str(Path(checkpoint).resolve()), "prompt_bags": paths[:prompt_demos], "mode": mode,
-            "device": device, "control_rate_hz": 20.0})
+            "device": device, "control_rate_hz": 20.0, "compile_step": bool(compile_step)})
         try:
             res = probe(launch.domain_id, frames, rate_hz, duration_s, mode)
         except Exception as exc:
@@ -111,6 +145,9 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     out["prompt_demos"] = min(prompt_demos, len(paths))
     out["observation_rate_hz"] = rate_hz
     out["image_size"] = list(np.asarray(ep.agentview.shape[1:3]).tolist())
+    out["compile_step"] = bool(compile_step)
+    out["in_process_step_ms_p50"] = round(in_process_step_ms(checkpoint, paths, prompt_demos,
+                                                             compile_step=compile_step), 3)
     return out
 
 
@@ -131,14 +168,14 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  {r['demos']:>5} {r['steps']:>6} {r['read_s']:>11.3f} {r['prefill_s']:>9.3f}")
         for mode in args.modes:
             lat = bench_latency(args.checkpoint, args.bags, args.prompt_demos, mode, args.duration, args.rate,
-                                args.device, args.install)
+                                args.device, args.install, args.compile_step)
             result[f"latency_{mode}"] = lat
             d = lat["node_diagnostics"]
             print(f"obs->action over DDS, {mode}, {lat['duration_s']:.0f} s at {args.rate:g} Hz: "
                   f"p50 {lat['latency_ms_p50']:.2f} ms, p99 {lat['latency_ms_p99']:.2f} ms, "
                   f"max {lat['latency_ms_max']:.2f} ms; {lat['actions_received']}/{lat['observations_sent']} "
                   f"answered, achieved {lat['achieved_rate_hz']:.2f} Hz; node step p50 "
-                  f"{d.get('step_latency_ms_p50', '?')} ms")
+                  f"{d.get('step_latency_ms_p50', '?')} ms (in process: {lat['in_process_step_ms_p50']:.2f} ms)")
     except (RuntimeError, TimeoutError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

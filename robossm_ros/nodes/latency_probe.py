@@ -89,10 +89,10 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
     spin = threading.Thread(target=lambda: _spin(executor), daemon=True)
     spin.start()
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # start-up may include compiling the step
         while any(p.get_subscription_count() == 0 for p in pubs.values()):
             if time.monotonic() > deadline:
-                raise TimeoutError("policy_node did not subscribe to the observation topics within 60 s")
+                raise TimeoutError("policy_node did not subscribe to the observation topics within 300 s")
             time.sleep(0.05)
         n = frames["agentview"].shape[0]
         period = 1.0 / publish_rate_hz
