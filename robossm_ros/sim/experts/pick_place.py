@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from robossm_ros.sim.experts.base import (GRIPPER_CLOSE, GRIPPER_OPEN, Phase, PhaseExpert,
-                                          hand_rotation, offset_from_start, rise_to,
+from robossm_ros.sim.experts.base import (GRIPPER_CLOSE, GRIPPER_OPEN, OSC_POS_SCALE, Phase,
+                                          PhaseExpert, hand_rotation, offset_from_start, rise_to,
                                           yaw_for_closing)
 from robossm_ros.sim.experts.scene import (MAX_OPENING, PALM_ABOVE_SITE, TIP_BELOW_SITE,
-                                           ObjectShape, container_floor, hand_collisions,
+                                           ObjectShape, compartment_interior,
+                                           container_floor, hand_collisions,
                                            live_center_bottom, object_shape, obstacle_points,
                                            path_top, region_box, site_parent)
 
@@ -149,6 +150,37 @@ class PickPlace(PhaseExpert):
         delta = ((long_angle - wide) + np.pi / 2) % np.pi - np.pi / 2
         return float(((yaw + delta) + np.pi / 2) % np.pi - np.pi / 2)
 
+    def _tight_placement(self, yaw, center, half, parent, floor
+                         ) -> tuple[float, np.ndarray] | None:
+        """(hand yaw, xy) for an object that nearly fills a walled compartment, else None.
+
+        The object goes to the middle of the free space between the walls (the region box may
+        sit a few mm off it), its long side along x or y, whichever leaves more play; the
+        jitter stays within that play.
+        """
+        s, rng = self.shape, self.rng
+        if s.length < 1.6 * min(half[:2]):
+            return None
+        interior = compartment_interior(self.env, parent, center, half, floor)
+        if interior is None or np.any(np.abs(interior[1] - half[:2]) > 0.015):
+            return None
+        icenter, ihalf = interior
+        wide = s.narrow_angle + np.pi / 2
+        best = None
+        for target in (0.0, np.pi / 2):  # square to the walls: a slanted book catches a rim
+            delta = ((target - wide) + np.pi / 2) % np.pi - np.pi / 2
+            a = wide + delta
+            ext = np.array([s.length * abs(np.cos(a)) + s.width * abs(np.sin(a)),
+                            s.length * abs(np.sin(a)) + s.width * abs(np.cos(a))])
+            play = ihalf - 0.5 * ext
+            key = float(play.min()) - 0.002 * abs(delta)
+            if best is None or key > best[0]:
+                best = (key, delta, play)
+        _, delta, play = best
+        yaw_place = float(((yaw + delta) + np.pi / 2) % np.pi - np.pi / 2)
+        span = np.clip(play - 0.004, 0.0, 0.015)
+        return yaw_place, icenter + rng.uniform(-1, 1, size=2) * span
+
     def _place_spot(self, center, half, floor, obstacles, aligned: bool = False
                     ) -> tuple[np.ndarray, float]:
         """Where in the region to set the object down, and the height of what it lands on.
@@ -195,10 +227,20 @@ class PickPlace(PhaseExpert):
         center, half, parent, floor = self._target_geometry()
         yaw, grasp_off, z_grasp = self._choose_grasp(obstacles)
         rot_grasp = hand_rotation(yaw)
-        yaw_place = self._place_yaw(yaw, half)
+        tight = self._tight_placement(yaw, center, half, parent, floor)
+        lower_speed = 0.5 * self.speed + 0.1
+        align_tol, sink = 0.005, None
+        if tight is not None:  # nearly fills a compartment (a book in the caddy): go gently
+            yaw_place, place_xy = tight
+            # ~7 mm of play: the target sinks a fixed step below the hand each control step, so
+            # the sideways correction is not starved by the speed cap (aiming far below, the
+            # hand drifted ~6 mm on the way down and the book's edge landed on a wall top)
+            lower_speed, align_tol, sink = 0.6, 0.003, 0.25 * OSC_POS_SCALE
+        else:
+            yaw_place = self._place_yaw(yaw, half)
+            place_xy, floor = self._place_spot(center, half, floor, obstacles,
+                                               aligned=yaw_place != yaw)
         rot_place = hand_rotation(yaw_place)
-        place_xy, floor = self._place_spot(center, half, floor, obstacles,
-                                           aligned=yaw_place != yaw)
         grip_below = z_grasp - shape.bottom  # grip site height above the object's bottom
         # clear the tallest thing in the scene (and the container rim) with the held object
         tops = obstacles[:, 2].max() if len(obstacles) else floor
@@ -235,8 +277,10 @@ class PickPlace(PhaseExpert):
             c, _ = obj_now()
             e = p["eef_pos"]
             # aim below the release height so the hand keeps moving until low_enough() fires
-            return np.array([place_xy[0] + e[0] - c[0], place_xy[1] + e[1] - c[1],
-                             floor + drop + grip_below - 0.05]), rot_place
+            z = floor + drop + grip_below - 0.05
+            if sink is not None:
+                z = max(z, e[2] - sink)
+            return np.array([place_xy[0] + e[0] - c[0], place_xy[1] + e[1] - c[1], z]), rot_place
 
         history: list[float] = []
 
@@ -272,8 +316,8 @@ class PickPlace(PhaseExpert):
             *self.pause(0, 3, GRIPPER_CLOSE),
             # settle the swing: the object centred over its spot before going down
             Phase("align", carry, GRIPPER_CLOSE, speed=0.4, max_steps=40,
-                  until=lambda p: np.linalg.norm(obj_now()[0] - place_xy) < 0.005),
-            Phase("lower", lower, GRIPPER_CLOSE, tol=0.005, speed=0.5 * s + 0.1, max_steps=80,
+                  until=lambda p: np.linalg.norm(obj_now()[0] - place_xy) < align_tol),
+            Phase("lower", lower, GRIPPER_CLOSE, tol=0.005, speed=lower_speed, max_steps=80,
                   until=low_enough),
             Phase("release", None, GRIPPER_OPEN, min_steps=int(rng.integers(6, 10)), max_steps=10,
                   until=lambda p: True),

@@ -154,3 +154,41 @@ def site_parent(env, site: str) -> str | None:
         if site.startswith(name + "_"):
             return name
     return None
+
+
+def compartment_interior(env, container: str | None, center: np.ndarray, half: np.ndarray,
+                         floor: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Free interior (xy centre, xy half extents) between the container walls around a region.
+
+    Walls are the container's collision boxes rising above the floor, thin along one world
+    axis and overlapping the region along the other; the nearest wall on each side bounds the
+    interior. None when a side has no wall (an open tray, a plate).
+    """
+    if container is None:
+        return None
+    model, data = env.sim.model._model, env.sim.data._data
+    root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY,
+                             env.raw.get_object(container).root_body)
+    lo, hi = center[:2] - half[:2], center[:2] + half[:2]
+    bounds = [[lo[0] - 0.03, hi[0] + 0.03], [lo[1] - 0.03, hi[1] + 0.03]]
+    found = [[False, False], [False, False]]
+    for g in G.collision_geoms(model, G.body_subtree(model, root)):
+        p = G.geom_points(model, data, g)
+        if not len(p) or p[:, 2].max() < floor + 0.02:
+            continue
+        gmin, gmax = p[:, :2].min(0), p[:, :2].max(0)
+        for ax in (0, 1):
+            other = 1 - ax
+            thin = gmax[ax] - gmin[ax] < 0.03
+            overlaps = gmin[other] < center[other] + 0.5 * half[other] and \
+                gmax[other] > center[other] - 0.5 * half[other]
+            if not (thin and overlaps):
+                continue
+            if gmax[ax] <= center[ax] and gmax[ax] > bounds[ax][0]:
+                bounds[ax][0], found[ax][0] = float(gmax[ax]), True
+            elif gmin[ax] >= center[ax] and gmin[ax] < bounds[ax][1]:
+                bounds[ax][1], found[ax][1] = float(gmin[ax]), True
+    if not all(all(f) for f in found):
+        return None
+    b = np.array(bounds)
+    return b.mean(1), (b[:, 1] - b[:, 0]) / 2
