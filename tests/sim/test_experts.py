@@ -128,3 +128,39 @@ def test_expert_solves_a_libero_object_task(object_env):
     other = base.run_expert(object_env, expert_for(object_env), 0, np.random.default_rng(1))
     assert other.success and (other.steps != rollout.steps
                               or not np.allclose(other.actions, rollout.actions))
+
+
+@pytest.mark.sim
+def test_book_goes_square_into_the_narrow_right_compartment():
+    """The 11 cm book nearly fills the caddy's right compartment (12.5 x 12.9 cm between the
+    walls): the tight placement finds the walls, centres the book between them and lowers it
+    without catching a wall top (init 0 failed that way before)."""
+    from robossm_ros.sim.demos import attempt_rng
+    from robossm_ros.sim.libero_env import LiberoEnv
+
+    task = "STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_right_compartment_of_the_caddy"
+    env = LiberoEnv("study", task, cameras=False)
+    try:
+        env.reset(0)
+        site = "desk_caddy_1_right_contain_region"
+        center, half = scene.region_box(env, site)
+        floor = scene.container_floor(env, "desk_caddy_1", center, half)
+        icenter, ihalf = scene.compartment_interior(env, "desk_caddy_1", center, half, floor)
+        assert np.all(np.abs(ihalf - half[:2]) < 0.005)
+        assert 0.003 < np.linalg.norm(icenter - center[:2]) < 0.012  # the region sits off-centre
+        rollout = base.run_expert(env, expert_for(env), 0, attempt_rng(0, task, 0))
+        assert rollout.success
+    finally:
+        env.close()
+
+
+@pytest.mark.sim
+def test_a_can_in_the_basket_is_placed_as_usual(object_env):
+    """The basket has walls all round too, but a soup can leaves plenty of play in it: no tight
+    placement (the usual jittered spot and grasp yaw)."""
+    object_env.reset(0)
+    expert = pick_place.PickPlace(object_env, np.random.default_rng(0))
+    expert.shape = scene.object_shape(object_env, expert.obj)
+    center, half, parent, floor = expert._target_geometry()
+    assert scene.compartment_interior(object_env, parent, center, half, floor) is not None
+    assert expert._tight_placement(0.0, center, half, parent, floor) is None
