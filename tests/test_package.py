@@ -91,3 +91,16 @@ def test_example_node_parameters_match_the_declared_ones():
     example = yaml.safe_load((root / "config" / "policy_node.yaml").read_text())["policy_node"]["ros__parameters"]
     declared = set(re.findall(r'declare_parameter\("(\w+)"', (root / "robossm_ros/nodes/policy_node.py").read_text()))
     assert set(example) == declared
+
+
+def test_ci_runs_exactly_the_readme_commands():
+    """The README's quick-start commands (set-up + main job, tests) are what .ci/run executes."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    block = readme.split("## Quick start", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
+    commands = [ln.strip() for ln in block.splitlines() if ln.strip() and not ln.strip().startswith("#")]
+    ci = [ln.strip() for ln in (root / ".ci" / "run").read_text().splitlines()
+          if ln.strip() and not ln.strip().startswith("#")]
+    assert len(commands) == 2 and all(c in ci for c in commands), (commands, ci)

@@ -1,0 +1,36 @@
+"""The checkpoint shipped in the package runs on the shipped demo bags (what the README's main job does)."""
+from pathlib import Path
+
+import numpy as np
+
+from robossm_ros.data.bagio import read_episodes
+from robossm_ros.eval.rollout import policy_obs
+from robossm_ros.models.checkpoint import load_policy, pretrained_names, read_checkpoint_info
+from robossm_ros.sim import suites
+
+ROOT = Path(__file__).resolve().parents[2]
+NAME = "robossm_libero_object"
+
+
+def test_shipped_checkpoint_is_a_libero_object_robossm_that_never_saw_the_test_tasks():
+    assert NAME in pretrained_names()
+    info = read_checkpoint_info(f"pretrained:{NAME}")
+    assert info["model_type"] == "robossm" and info["config"]["encoder"]["image_size"] == 64
+    trained_on = set(info["extra"]["train_tasks"])
+    assert trained_on == set(suites.list_tasks("libero_object", "train"))
+    assert not trained_on & set(suites.list_tasks("libero_object", "test"))
+    assert info["extra"]["epoch"] >= 1 and info["extra"]["metrics"]["val_loss"] > 0  # a trained one, traceable
+    size = (ROOT / "robossm_ros" / "pretrained" / NAME / "model.safetensors").stat().st_size
+    assert size < 20e6  # small enough for git
+
+
+def test_shipped_checkpoint_acts_on_a_shipped_prompt():
+    policy = load_policy(f"pretrained:{NAME}")
+    task = suites.list_tasks("libero_object", "test")[0]
+    prompt = read_episodes(ROOT / "bags" / "libero_object" / task, image_size=64)
+    state = policy.prefill(prompt)
+    ep = prompt[0]
+    obs = policy_obs({"agentview": ep.agentview[0], "wrist": ep.wrist[0], "joint_pos": ep.joint_pos[0],
+                      "gripper": ep.gripper[0]})
+    action, _ = policy.step(obs, state)
+    assert action.shape == (7,) and np.all(np.isfinite(action))
