@@ -88,9 +88,15 @@ def bench_prefill(checkpoint: str, bags: list[str], counts: list[int], repeat: i
 
 
 def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, steps: int = 200,
-                       compile_step: bool = False) -> float:
+                       compile_step: bool = False, period_s: float = 0.0) -> float:
     """Median ``policy.step`` time in this process (1 thread, as the node): what the node's own step
-    latency is compared with."""
+    latency is compared with.
+
+    ``period_s`` paces the steps as a control loop does (one step per period, the process idle in
+    between); 0 steps back to back. Paced steps are slower here: while the process sleeps, other
+    processes run on its core and the step starts with cold caches (measured 4.6-4.8 ms paced at
+    20 Hz vs 2.9-3.1 ms back to back, on a loaded 2-core host).
+    """
     import time
 
     import numpy as np
@@ -109,10 +115,14 @@ def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, ste
     ep = eps[0]
     policy.warm_up_step(state)
     times = []
+    next_tick = time.perf_counter()
     for t in range(steps):
         k = t % len(ep)
         obs = policy_obs({"agentview": ep.agentview[k], "wrist": ep.wrist[k], "joint_pos": ep.joint_pos[k],
                           "gripper": ep.gripper[k]})
+        if period_s > 0:
+            next_tick += period_s
+            time.sleep(max(0.0, next_tick - time.perf_counter()))
         t0 = time.perf_counter()
         _, state = policy.step(obs, state)
         times.append(time.perf_counter() - t0)
@@ -148,6 +158,9 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     out["compile_step"] = bool(compile_step)
     out["in_process_step_ms_p50"] = round(in_process_step_ms(checkpoint, paths, prompt_demos,
                                                              compile_step=compile_step), 3)
+    # the node steps once per control period, not back to back: pace the in-process loop the same way
+    out["in_process_paced_step_ms_p50"] = round(in_process_step_ms(
+        checkpoint, paths, prompt_demos, steps=100, compile_step=compile_step, period_s=1.0 / rate_hz), 3)
     return out
 
 
@@ -175,7 +188,8 @@ def run(args: argparse.Namespace) -> int:
                   f"p50 {lat['latency_ms_p50']:.2f} ms, p99 {lat['latency_ms_p99']:.2f} ms, "
                   f"max {lat['latency_ms_max']:.2f} ms; {lat['actions_received']}/{lat['observations_sent']} "
                   f"answered, achieved {lat['achieved_rate_hz']:.2f} Hz; node step p50 "
-                  f"{d.get('step_latency_ms_p50', '?')} ms (in process: {lat['in_process_step_ms_p50']:.2f} ms)")
+                  f"{d.get('step_latency_ms_p50', '?')} ms (in process: {lat['in_process_step_ms_p50']:.2f} ms back to "
+                  f"back, {lat['in_process_paced_step_ms_p50']:.2f} ms paced at {args.rate:g} Hz)")
     except (RuntimeError, TimeoutError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_ints, default=[0, 1, 2], help="evaluation seeds (prompt draw, init states)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per task per point (paper: 20)")
     p.add_argument("--workers", type=int, default=1, help="simulator processes")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads per simulator process (default: cores / workers)")
     p.add_argument("--max-steps", type=int, default=None, help="episode limit (default: the suite's)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", help="results directory (default: results/<preset>); re-running resumes")
@@ -115,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     partial = preset.partial_credit if preset else suites.get_suite(suite).partial_credit
     try:
         res = evaluate(points, args.bags, out / "episodes.jsonl", episodes=args.episodes, workers=args.workers,
-                       device=args.device, max_steps=args.max_steps, partial_credit=partial,
+                       threads=args.threads, device=args.device, max_steps=args.max_steps, partial_credit=partial,
                        videos=args.videos, tsne=args.tsne or (preset.tsne if preset else 0))
     except (ValueError, FileNotFoundError) as exc:  # too few bags / init states, a bad bag or checkpoint
         print(f"robossm eval: {exc}", file=sys.stderr)

@@ -132,7 +132,7 @@ def _tsne(policy, point: Point, prompt_bags: list[str], trace: list[dict], path:
 
 
 def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, episodes: int = 20,
-             workers: int = 1, device: str = "cpu", max_steps: int | None = None,
+             workers: int = 1, threads: int | None = None, device: str = "cpu", max_steps: int | None = None,
              partial_credit: bool = False, quiet: bool = False, videos: int = 0, tsne: int = 0) -> ResultsFile:
     """Evaluate every point for ``episodes`` episodes; skip episodes already in ``results``.
 
@@ -141,6 +141,7 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         bag_root: directory holding the test tasks' demonstration bags (the prompt pool).
         results: JSON-lines results file (appended).
         workers: simulator processes (2 on this machine roughly halves the time).
+        threads: torch threads per process; default the cores shared out over the workers.
         max_steps: episode limit; default the suite's.
         partial_credit: LIBERO-Long scoring (fraction of goal predicates).
         videos, tsne: for the first this-many episodes of each point, write an agentview GIF /
@@ -152,6 +153,8 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
     from robossm_ros.models.checkpoint import checkpoint_digest, read_checkpoint_info
     from robossm_ros.sim.libero_env import LiberoEnv
 
+    if threads is not None and threads < 1:
+        raise ValueError(f"--threads must be at least 1, got {threads}")
     res = ResultsFile(results)
     jobs, pools = [], {}
     for point in points:
@@ -170,7 +173,8 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         return res
     jobs = in_rounds(jobs, points)
     ctx = mp.get_context("spawn")
-    threads = max(1, (os.cpu_count() or 1) // max(1, workers))
+    if threads is None:
+        threads = max(1, (os.cpu_count() or 1) // max(1, workers))
     media_dir = str(Path(results).parent)
     payload = [(j, p, e, i, pr, s, max_steps, device, partial_credit,
                 {"video": e < videos, "tsne": e < tsne, "dir": media_dir})

@@ -115,3 +115,7 @@ def test_cli_too_few_prompt_bags_is_a_clear_error(tmp_path, capsys):
     assert rc == 1
     err = capsys.readouterr().err
     assert f"robossm eval: task {TASK!r}: 0 demonstration bags available, prompt_demos=2" in err
+    rc = main(["eval", "--checkpoint", f"m={ckpt}", "--bags", str(tmp_path / "bags"), "--tasks", TASK,
+               "--prompt-demos", "1", "--seeds", "0", "--episodes", "1", "--threads", "0",
+               "--out", str(tmp_path / "out")])
+    assert rc == 1 and "--threads must be at least 1, got 0" in capsys.readouterr().err

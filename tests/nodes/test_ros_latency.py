@@ -21,4 +21,5 @@ def test_latency_bench_reports_node_and_in_process_step(ros_install, tiny_checkp
     lat = res["latency_lockstep"]
     assert lat["actions_received"] > 0 and lat["latency_ms_p50"] > 0
     assert lat["in_process_step_ms_p50"] > 0 and lat["compile_step"] is False
+    assert lat["in_process_paced_step_ms_p50"] > 0
     assert "in process:" in capsys.readouterr().out
