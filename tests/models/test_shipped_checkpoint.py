@@ -1,7 +1,12 @@
-"""The checkpoint shipped in the package runs on the shipped demo bags (what the README's main job does)."""
+"""The checkpoints shipped in the package run on the shipped demo bags (what the README's main job does).
+
+RoboSSM is the main job's policy; the ICRT baseline is shipped so the README's N_test sweep can be
+re-run without training first.
+"""
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from robossm_ros.data.bagio import read_episodes
 from robossm_ros.eval.rollout import policy_obs
@@ -9,23 +14,25 @@ from robossm_ros.models.checkpoint import load_policy, pretrained_names, read_ch
 from robossm_ros.sim import suites
 
 ROOT = Path(__file__).resolve().parents[2]
-NAME = "robossm_libero_object"
+SHIPPED = {"robossm_libero_object": "robossm", "icrt_libero_object": "icrt"}
 
 
-def test_shipped_checkpoint_is_a_libero_object_robossm_that_never_saw_the_test_tasks():
-    assert NAME in pretrained_names()
-    info = read_checkpoint_info(f"pretrained:{NAME}")
-    assert info["model_type"] == "robossm" and info["config"]["encoder"]["image_size"] == 64
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_checkpoint_is_a_libero_object_model_that_never_saw_the_test_tasks(name):
+    assert set(pretrained_names()) == set(SHIPPED)
+    info = read_checkpoint_info(f"pretrained:{name}")
+    assert info["model_type"] == SHIPPED[name] and info["config"]["encoder"]["image_size"] == 64
     trained_on = set(info["extra"]["train_tasks"])
     assert trained_on == set(suites.list_tasks("libero_object", "train"))
     assert not trained_on & set(suites.list_tasks("libero_object", "test"))
     assert info["extra"]["epoch"] >= 1 and info["extra"]["metrics"]["val_loss"] > 0  # a trained one, traceable
-    size = (ROOT / "robossm_ros" / "pretrained" / NAME / "model.safetensors").stat().st_size
+    size = (ROOT / "robossm_ros" / "pretrained" / name / "model.safetensors").stat().st_size
     assert size < 20e6  # small enough for git
 
 
-def test_shipped_checkpoint_acts_on_a_shipped_prompt():
-    policy = load_policy(f"pretrained:{NAME}")
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_checkpoint_acts_on_a_shipped_prompt(name):
+    policy = load_policy(f"pretrained:{name}")
     task = suites.list_tasks("libero_object", "test")[0]
     prompt = read_episodes(ROOT / "bags" / "libero_object" / task, image_size=64)
     state = policy.prefill(prompt)
