@@ -3,6 +3,7 @@
     robossm eval --checkpoint [LABEL=]PATH ... --bags DIR [--preset NAME | --suite S ...] --out DIR
     robossm eval --over-ros --checkpoint PATH --prompt-bags PATH ...   (sim_bridge_node + policy_node)
     robossm eval --report DIR [--preset NAME]                          (table + plot from episodes.jsonl)
+    robossm eval --offline --checkpoint [LABEL=]PATH ... --bags DIR    (prompted action error, no simulator)
 """
 from __future__ import annotations
 
@@ -24,7 +25,9 @@ def _floats(text: str) -> list[float]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="robossm eval", description=__doc__.splitlines()[0],
-                                epilog="`robossm eval --over-ros --help` lists the options of the ROS path")
+                                epilog="`robossm eval --over-ros --help` lists the options of the ROS path; "
+                                "`robossm eval --offline --help` those of the prompted action error on "
+                                "recorded demos (no simulator)")
     p.add_argument("--over-ros", action="store_true", help="run sim_bridge_node + policy_node over DDS instead")
     p.add_argument("--checkpoint", action="append", default=[], metavar="[LABEL=]PATH",
                    help="checkpoint to evaluate (repeat for several curves; LABEL defaults to the model type)")
@@ -73,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
         from robossm_ros.nodes.eval_over_ros import main as over_ros_main
 
         return over_ros_main([a for a in argv if a != "--over-ros"])
+    if "--offline" in argv:
+        from robossm_ros.eval.offline import main as offline_main
+
+        return offline_main([a for a in argv if a != "--offline"])
     args = build_parser().parse_args(argv)
     from robossm_ros.eval import presets as P
     from robossm_ros.eval.protocol import Point, ResultsFile

@@ -479,6 +479,32 @@ class SequencePolicy(nn.Module):
                 self.train()
         return action.double().cpu().numpy(), PolicyState(bb, state.language, state.prompt_demos, state.prompt_steps)
 
+    @torch.no_grad()
+    def predict_actions(self, episode: Episode, state: PolicyState, gamma: float = 1.0) -> np.ndarray:
+        """The actions the policy predicts at every step of a recorded ``episode``, continuing from ``state``.
+
+        Teacher-forced on the recorded observations (what the policy would answer at each step had it seen
+        exactly those), in one parallel pass: the same as calling :meth:`step` along the episode.
+
+        Returns:
+            (T, 7) float64 raw actions. Raises ValueError for a malformed episode or a bad state.
+        """
+        gamma = _check_gamma(gamma)
+        if not isinstance(state, PolicyState):
+            raise ValueError(f"state must be a PolicyState (from prefill/initial_state), got {type(state).__name__}")
+        was_training = self.training
+        if was_training:
+            self.eval()
+        try:
+            av, wr, pr = self._episode_tensors(episode, "episode")
+            h = self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK)
+            feats, _ = self.backbone(h, state.backbone, gamma, return_state=True)
+            pred = self.normalizer.unnormalize_actions(self.head(feats)[0])
+        finally:
+            if was_training:
+                self.train()
+        return pred.double().cpu().numpy()
+
     def num_parameters(self) -> dict[str, int]:
         count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
         return {"encoder": count(self.encoder), "backbone": count(self.backbone), "head": count(self.head),

@@ -72,6 +72,18 @@ def test_prefill_then_steps_equal_one_forward(kind):
 
 
 @pytest.mark.parametrize("kind", KINDS)
+def test_predict_actions_along_an_episode_equals_stepping(kind):
+    p = make(kind)
+    p.set_normalization(stats())
+    state = p.prefill([episode(7, 1), episode(5, 2)])
+    query = episode(8, 3)
+    stepped, _ = rollout(p, state, query, 8)
+    np.testing.assert_allclose(p.predict_actions(query, state), stepped, rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError, match="PolicyState"):
+        p.predict_actions(query, None)
+
+
+@pytest.mark.parametrize("kind", KINDS)
 def test_extending_a_prompt_state_equals_prefilling_all_demos(kind):
     p = make(kind)
     demos = [episode(5, 1), episode(8, 2), episode(3, 4)]
