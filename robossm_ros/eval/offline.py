@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 import time
 from collections import defaultdict
@@ -104,13 +105,28 @@ def offline_sweep(checkpoints: list[tuple[str, str]], bag_root: str | Path, task
 
 
 def summarize(rows: list[dict]) -> list[dict]:
-    """Per (model, prompt task, N): mean +- std of the query L1 over every query of every task."""
-    by = defaultdict(list)
+    """Per (model, prompt task, N): mean +- std of the query L1 over every query of every task.
+
+    Rows of same-task prompts also get the paired gain over the other-task prompt on the same query
+    (``gain_vs_other``: mean other - same L1, ``gain_se`` its standard error, ``same_better``: on how
+    many queries the same-task prompt gave the lower error).
+    """
+    by, pairs = defaultdict(list), defaultdict(dict)
     for r in rows:
-        by[(r["model"], r["prompt_task"], r["prompt_demos"])].append(r["l1"])
-    return [{"model": m, "prompt_task": pt, "prompt_demos": n, "queries": len(v),
-             "l1_mean": round(float(np.mean(v)), 4), "l1_std": round(float(np.std(v)), 4)}
-            for (m, pt, n), v in sorted(by.items())]
+        n, l1 = int(r["prompt_demos"]), float(r["l1"])
+        by[(r["model"], r["prompt_task"], n)].append(l1)
+        pairs[(r["model"], n)].setdefault((r["task"], r["query_bag"]), {})[r["prompt_task"]] = l1
+    out = []
+    for (m, pt, n), v in sorted(by.items()):
+        row = {"model": m, "prompt_task": pt, "prompt_demos": n, "queries": len(v),
+               "l1_mean": round(float(np.mean(v)), 4), "l1_std": round(float(np.std(v)), 4),
+               "gain_vs_other": "", "gain_se": "", "same_better": ""}
+        gains = np.array([q["other"] - q["same"] for q in pairs[(m, n)].values() if len(q) == 2])
+        if pt == "same" and len(gains):
+            row.update(gain_vs_other=round(float(gains.mean()), 4), same_better=f"{int((gains > 0).sum())}/{len(gains)}",
+                       gain_se=round(float(gains.std(ddof=1) / np.sqrt(len(gains))), 4) if len(gains) > 1 else "")
+        out.append(row)
+    return out
 
 
 def plot(summary: list[dict], path: Path, title: str) -> None:
@@ -149,13 +165,30 @@ def _write(rows: list[dict], path: Path) -> None:
         w.writerows(rows)
 
 
+def report(out: Path, title: str) -> list[dict]:
+    """summary.csv and plot.png from ``out``/queries.csv; prints the table. Returns the summary."""
+    with open(out / "queries.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    summary = summarize(rows)
+    _write(summary, out / "summary.csv")
+    plot(summary, out / "plot.png", title)
+    print(f"{'model':<10} {'prompt':<6} {'N':>3} {'L1 mean':>8} {'std':>7} {'queries':>7}   gain vs other-task prompt")
+    for s in summary:
+        gain = (f"{s['gain_vs_other']:+.4f} +- {s['gain_se']} (se), better on {s['same_better']}"
+                if s["gain_vs_other"] != "" else "")
+        print(f"{s['model']:<10} {s['prompt_task']:<6} {s['prompt_demos']:>3} {s['l1_mean']:>8.4f} "
+              f"{s['l1_std']:>7.4f} {s['queries']:>7}   {gain}")
+    print(f"wrote {out}/summary.csv, plot.png")
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     from robossm_ros.eval.cli import _checkpoints, _ints
     from robossm_ros.sim import suites
 
     p = argparse.ArgumentParser(prog="robossm eval --offline", description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", action="append", default=[], metavar="[LABEL=]PATH", required=True)
-    p.add_argument("--bags", required=True, help="directory of the test tasks' demonstration bags")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="[LABEL=]PATH")
+    p.add_argument("--bags", help="directory of the test tasks' demonstration bags")
     p.add_argument("--suite", default="libero_object")
     p.add_argument("--tasks", nargs="+", help="tasks (default: the suite's test split)")
     p.add_argument("--prompt-demos", type=_ints, default=[1, 2, 4, 8, 16, 31])
@@ -163,7 +196,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--out", default="results/libero_object_offline")
+    p.add_argument("--report", metavar="DIR", help="only summarise DIR/queries.csv")
     args = p.parse_args(argv)
+    title = f"query action L1 after N prompt demos ({args.suite}, unseen tasks)"
+    if args.report:
+        if not (Path(args.report) / "queries.csv").is_file():
+            print(f"robossm eval --offline: no {Path(args.report) / 'queries.csv'}", file=sys.stderr)
+            return 1
+        report(Path(args.report), title)
+        return 0
+    if not args.checkpoint or not args.bags:
+        print("robossm eval --offline: --checkpoint and --bags are required", file=sys.stderr)
+        return 1
     import torch
 
     torch.set_num_threads(max(1, args.threads))
@@ -176,13 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"robossm eval --offline: {exc}", file=sys.stderr)
         return 1
     out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(vars(args) | {"tasks": tasks}, indent=1) + "\n")
     _write(rows, out / "queries.csv")
-    summary = summarize(rows)
-    _write(summary, out / "summary.csv")
-    plot(summary, out / "plot.png", f"query action L1 after N prompt demos ({args.suite}, unseen tasks)")
-    print(f"{'model':<10} {'prompt':<6} {'N':>3} {'L1 mean':>8} {'std':>7} {'queries':>7}")
-    for s in summary:
-        print(f"{s['model']:<10} {s['prompt_task']:<6} {s['prompt_demos']:>3} {s['l1_mean']:>8.4f} "
-              f"{s['l1_std']:>7.4f} {s['queries']:>7}")
-    print(f"wrote {out}/queries.csv, summary.csv, plot.png")
+    report(out, title)
     return 0

@@ -38,7 +38,16 @@ def test_offline_sweep_scores_every_query_after_same_and_other_task_prompts(pool
     assert all(float(r["l1"]) > 0 for r in rows)
     summary = list(csv.DictReader(open(out / "summary.csv")))
     assert len(summary) == 4 and all(s["queries"] == "4" for s in summary)
-    assert (out / "plot.png").stat().st_size > 0
+    for s in summary:  # the paired gain of the same-task prompt, on the same queries
+        same = [float(r["l1"]) for r in rows if r["prompt_task"] == "same" and r["prompt_demos"] == s["prompt_demos"]]
+        other = [float(r["l1"]) for r in rows if r["prompt_task"] == "other" and r["prompt_demos"] == s["prompt_demos"]]
+        if s["prompt_task"] == "same":
+            assert float(s["gain_vs_other"]) == pytest.approx(sum(other) / 4 - sum(same) / 4, abs=1e-4)
+        else:
+            assert s["gain_vs_other"] == ""
+    assert (out / "plot.png").stat().st_size > 0 and (out / "config.json").is_file()
+    (out / "summary.csv").unlink()
+    assert main(["eval", "--offline", "--report", str(out)]) == 0 and (out / "summary.csv").is_file()
     again = offline_sweep([("m", str(ckpt))], pool, TASKS, [1, 3], 2, quiet=True)  # seeded: reproducible
     assert [r["l1"] for r in again] == [float(r["l1"]) for r in rows]
 
