@@ -15,7 +15,7 @@ setup(
     version="0.1.0",
     packages=find_packages(exclude=["tests", "tests.*"]),
     # the shipped checkpoint (safetensors + JSON) travels with the package: ros2 run users have it too
-    package_data={PACKAGE: ["sim/*.yaml", "pretrained/*/*"]},
+    package_data={PACKAGE: ["sim/*.yaml", "sim/bddl/*/*.bddl", "pretrained/*/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

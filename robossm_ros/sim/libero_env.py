@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from robossm_ros.data.episode import ACTION_DIM
+from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
 
 # LIBERO's camera names for the project's two cameras ("agentview", "wrist").
 _LIBERO_CAMERAS = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
@@ -37,6 +38,9 @@ def _quiet():
 def libero_task(benchmark_name: str, task_name: str):
     """Look up a task of a LIBERO benchmark.
 
+    A scene task (:mod:`robossm_ros.sim.scene_tasks`) resolves to its base task's index (whose init
+    states it shares) and a Task whose BDDL is the shipped scene-task file.
+
     Returns:
         (benchmark object, task index, libero Task namedtuple).
 
@@ -51,6 +55,16 @@ def libero_task(benchmark_name: str, task_name: str):
     with _quiet():
         bench = known[benchmark_name.lower()]()
     names = bench.get_task_names()
+    derived = parse_scene_task(task_name)
+    if derived is not None and derived.base_task in names:
+        # a scene task: the base task's scene and init states, its own shipped BDDL (goal, language)
+        path = bddl_path(benchmark_name.lower(), task_name)
+        if not path.is_file():
+            raise KeyError(f"scene task {task_name!r} has no BDDL file at {path}")
+        index = names.index(derived.base_task)
+        task = bench.get_task(index)._replace(name=task_name, language=derived.language,
+                                               problem_folder=str(path.parent), bddl_file=path.name)
+        return bench, index, task
     if task_name not in names:
         raise KeyError(f"task {task_name!r} is not in LIBERO benchmark {benchmark_name!r}; "
                        f"its {len(names)} tasks: {names}")

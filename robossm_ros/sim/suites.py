@@ -239,6 +239,14 @@ def episode_score(goal_progress: list[bool], partial_credit: bool) -> float:
     return float(all(goal_progress))
 
 
+def _shipped_scene_task(benchmark: str, task: str, names: set[str]) -> bool:
+    """Whether ``task`` is a scene task of an existing LIBERO task with its BDDL file shipped."""
+    from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
+
+    derived = parse_scene_task(task)
+    return derived is not None and derived.base_task in names and bddl_path(benchmark, task).is_file()
+
+
 def validate_against_libero(suites: dict[str, Suite] | None = None) -> None:
     """Check every task name exists in its LIBERO benchmark (imports LIBERO; slow-ish, ~2 s).
 
@@ -254,7 +262,8 @@ def validate_against_libero(suites: dict[str, Suite] | None = None) -> None:
     for suite in suites.values():
         with contextlib.redirect_stdout(io.StringIO()):
             names = set(benchmark.get_benchmark(suite.benchmark)().get_task_names())
-        missing = [t for t in suite.tasks("all") if t not in names]
+        missing = [t for t in suite.tasks("all") if t not in names and not _shipped_scene_task(
+            suite.benchmark, t, names)]
         if missing:
             raise ValueError(f"{SUITES_FILE}: suite {suite.name!r}: tasks not in LIBERO benchmark "
                              f"{suite.benchmark!r}: {missing}")

@@ -39,6 +39,67 @@ suites:
           The tomato sauce is never picked in training; it is a bottle like the ketchup, BBQ sauce
           and salad dressing, so the policy must tell it apart from look-alikes by the prompt.
 
+
+  libero_object_ambiguous:
+    benchmark: libero_object
+    max_steps: 280
+    description: >-
+      LIBERO-Object's 8 training scenes, each with every item but the two test targets (cream
+      cheese, tomato sauce) as a target of its own: 39 tasks, 4-6 per scene, sharing the scene's
+      init states (robossm_ros/sim/scene_tasks.py; BDDL files in sim/bddl/libero_object/). Tasks that
+      start from the same observation differ only in what the prompt shows, so training on them
+      rewards reading the prompt. The two test tasks and their scenes stay out of training, as in
+      libero_object.
+    train:
+      - pick_up_the_alphabet_soup_and_place_it_in_the_basket
+      - OBJECT_SCENE_ALPHABET_SOUP_pick_up_the_salad_dressing_and_place_it_in_the_basket
+      - OBJECT_SCENE_ALPHABET_SOUP_pick_up_the_milk_and_place_it_in_the_basket
+      - OBJECT_SCENE_ALPHABET_SOUP_pick_up_the_butter_and_place_it_in_the_basket
+      - pick_up_the_salad_dressing_and_place_it_in_the_basket
+      - OBJECT_SCENE_SALAD_DRESSING_pick_up_the_ketchup_and_place_it_in_the_basket
+      - OBJECT_SCENE_SALAD_DRESSING_pick_up_the_alphabet_soup_and_place_it_in_the_basket
+      - OBJECT_SCENE_SALAD_DRESSING_pick_up_the_milk_and_place_it_in_the_basket
+      - pick_up_the_bbq_sauce_and_place_it_in_the_basket
+      - OBJECT_SCENE_BBQ_SAUCE_pick_up_the_chocolate_pudding_and_place_it_in_the_basket
+      - OBJECT_SCENE_BBQ_SAUCE_pick_up_the_ketchup_and_place_it_in_the_basket
+      - OBJECT_SCENE_BBQ_SAUCE_pick_up_the_salad_dressing_and_place_it_in_the_basket
+      - OBJECT_SCENE_BBQ_SAUCE_pick_up_the_alphabet_soup_and_place_it_in_the_basket
+      - pick_up_the_ketchup_and_place_it_in_the_basket
+      - OBJECT_SCENE_KETCHUP_pick_up_the_bbq_sauce_and_place_it_in_the_basket
+      - OBJECT_SCENE_KETCHUP_pick_up_the_salad_dressing_and_place_it_in_the_basket
+      - OBJECT_SCENE_KETCHUP_pick_up_the_alphabet_soup_and_place_it_in_the_basket
+      - OBJECT_SCENE_KETCHUP_pick_up_the_milk_and_place_it_in_the_basket
+      - pick_up_the_butter_and_place_it_in_the_basket
+      - OBJECT_SCENE_BUTTER_pick_up_the_orange_juice_and_place_it_in_the_basket
+      - OBJECT_SCENE_BUTTER_pick_up_the_chocolate_pudding_and_place_it_in_the_basket
+      - OBJECT_SCENE_BUTTER_pick_up_the_bbq_sauce_and_place_it_in_the_basket
+      - OBJECT_SCENE_BUTTER_pick_up_the_ketchup_and_place_it_in_the_basket
+      - pick_up_the_milk_and_place_it_in_the_basket
+      - OBJECT_SCENE_MILK_pick_up_the_butter_and_place_it_in_the_basket
+      - OBJECT_SCENE_MILK_pick_up_the_orange_juice_and_place_it_in_the_basket
+      - OBJECT_SCENE_MILK_pick_up_the_chocolate_pudding_and_place_it_in_the_basket
+      - pick_up_the_chocolate_pudding_and_place_it_in_the_basket
+      - OBJECT_SCENE_CHOCOLATE_PUDDING_pick_up_the_orange_juice_and_place_it_in_the_basket
+      - OBJECT_SCENE_CHOCOLATE_PUDDING_pick_up_the_bbq_sauce_and_place_it_in_the_basket
+      - OBJECT_SCENE_CHOCOLATE_PUDDING_pick_up_the_ketchup_and_place_it_in_the_basket
+      - OBJECT_SCENE_CHOCOLATE_PUDDING_pick_up_the_salad_dressing_and_place_it_in_the_basket
+      - OBJECT_SCENE_CHOCOLATE_PUDDING_pick_up_the_alphabet_soup_and_place_it_in_the_basket
+      - pick_up_the_orange_juice_and_place_it_in_the_basket
+      - OBJECT_SCENE_ORANGE_JUICE_pick_up_the_butter_and_place_it_in_the_basket
+      - OBJECT_SCENE_ORANGE_JUICE_pick_up_the_chocolate_pudding_and_place_it_in_the_basket
+      - OBJECT_SCENE_ORANGE_JUICE_pick_up_the_bbq_sauce_and_place_it_in_the_basket
+      - OBJECT_SCENE_ORANGE_JUICE_pick_up_the_ketchup_and_place_it_in_the_basket
+      - OBJECT_SCENE_ORANGE_JUICE_pick_up_the_salad_dressing_and_place_it_in_the_basket
+    test:
+      - task: pick_up_the_cream_cheese_and_place_it_in_the_basket
+        why: >-
+          As in libero_object: the cream cheese is never a target in training and its scene is
+          never a training scene.
+      - task: pick_up_the_tomato_sauce_and_place_it_in_the_basket
+        why: >-
+          As in libero_object: the tomato sauce is never a target in training and its scene is
+          never a training scene.
+
   kitchen:
     benchmark: libero_90
     max_steps: 400

@@ -6,6 +6,7 @@ from robossm_ros.sim import suites
 
 EXPECTED = {  # suite: (benchmark, max_steps, n_train, n_test)
     "libero_object": ("libero_object", 280, 8, 2),
+    "libero_object_ambiguous": ("libero_object", 280, 39, 2),
     "kitchen": ("libero_90", 400, 8, 2),
     "study": ("libero_90", 400, 8, 2),
     "living_room": ("libero_90", 400, 14, 2),
