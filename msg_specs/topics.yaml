@@ -32,3 +32,13 @@ topics:
     name: demo_info
     type: robossm_ros_msgs/msg/DemoInfo   # bags only, latched (TRANSIENT_LOCAL, depth 1)
     msg_file: DemoInfo.msg
+  object_poses:
+    # Training-only ground truth recorded by the simulator for auxiliary training signals; never a
+    # policy input. Live nodes neither publish nor need it, and bags recorded elsewhere may lack it
+    # (readers then give Episode.object_poses = None). One message per control step, header stamps
+    # equal to that step's; one TransformStamped per object and fixture of the scene, in a fixed
+    # (sorted) name order: header.frame_id = frame_id below, child_frame_id = the object name,
+    # transform = the object's body pose in the world frame (translation m, rotation quaternion).
+    name: object_poses
+    type: tf2_msgs/msg/TFMessage
+    frame_id: world

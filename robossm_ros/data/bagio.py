@@ -11,6 +11,10 @@ Pairing of streams into control steps (documented rule, see :func:`read_episode`
   every observation stream, the latest message stamped at or before the action's stamp (the action's
   header stamp is the stamp of the observation it answers). Actions earlier than the first message of
   some observation stream are dropped; an observation older than ``max_lag_s`` is an error.
+
+The optional ``object_poses`` topic (tf2_msgs/TFMessage, training-only simulator ground truth) follows
+the same rule when present: ``exact``: one message per step with the step's stamp; ``nearest``: the
+latest message at or before each step. Bags without it read with ``Episode.object_poses = None``.
 """
 from __future__ import annotations
 
@@ -33,8 +37,9 @@ from rosbags.rosbag2 import Reader, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from robossm_ros.data.contract import IMAGE_ROLES, REQUIRED_ROLES, ROLES, TopicMap, load_contract
-from robossm_ros.data.episode import JOINT_DIM, Episode, EpisodeInfo
+from robossm_ros.data.contract import (IMAGE_ROLES, OBJECT_POSES_TYPE, OPTIONAL_ROLES, REQUIRED_ROLES, ROLES,
+                                       TopicMap, load_contract)
+from robossm_ros.data.episode import JOINT_DIM, Episode, EpisodeInfo, ObjectPoses
 
 # custom_data keys written into metadata.yaml by write_episode.
 FORMAT_KEY = "robossm_ros.format"
@@ -55,10 +60,13 @@ class BagError(ValueError):
 
 @functools.lru_cache(maxsize=None)
 def typestore():
-    """The rosbags typestore: ROS 2 Jazzy's standard types plus the contract's DemoInfo."""
+    """The rosbags typestore: ROS 2 Jazzy's standard types (tf2_msgs/TFMessage included) plus the
+    contract's DemoInfo."""
     contract = load_contract()
     store = get_typestore(Stores.ROS2_JAZZY)
     store.register(get_types_from_msg(contract.demo_info_msgdef, contract.demo_info_type))
+    if OBJECT_POSES_TYPE not in store.types:  # built in; register the standard definitions if a store lacks it
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", OBJECT_POSES_TYPE))
     return store
 
 
@@ -86,6 +94,19 @@ def _joint_state(store, ns: int, names: tuple[str, ...], values: np.ndarray):
         velocity=empty, effort=empty)
 
 
+def _object_poses_msg(store, ns: int, frame_id: str, names: tuple[str, ...], poses: np.ndarray):
+    """One tf2_msgs/TFMessage: a TransformStamped per object, ``poses`` (n, 7) = xyz + quat xyzw."""
+    types = store.types
+    header = types["std_msgs/msg/Header"](stamp=_stamp(store, ns), frame_id=frame_id)
+    vec, quat = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Quaternion"]
+    tf, stamped = types["geometry_msgs/msg/Transform"], types["geometry_msgs/msg/TransformStamped"]
+    return types[OBJECT_POSES_TYPE](transforms=[
+        stamped(header=header, child_frame_id=name, transform=tf(
+            translation=vec(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            rotation=quat(x=float(p[3]), y=float(p[4]), z=float(p[5]), w=float(p[6]))))
+        for name, p in zip(names, poses)])
+
+
 def _check_stamps(stamps: np.ndarray, where: str) -> None:
     if stamps[0] < 0 or stamps[-1] > _MAX_STAMP_NS:
         raise ValueError(f"{where}: stamps_ns must lie in [0, {_MAX_STAMP_NS}] (int32 seconds), "
@@ -106,7 +127,8 @@ def _write_bag(bagdir: Path, ep: Episode, topics: TopicMap) -> None:
     crcs: dict[str, int] = {}
     with writer:
         conns = {}
-        for role in ("demo_info", *REQUIRED_ROLES):
+        roles = ("demo_info", *REQUIRED_ROLES) + (("object_poses",) if ep.object_poses is not None else ())
+        for role in roles:
             conns[role] = writer.add_connection(
                 topics.resolve(role), contract.topics[role].type, typestore=store,
                 offered_qos_profiles=[_LATCHED_QOS] if role == "demo_info" else [])
@@ -129,6 +151,9 @@ def _write_bag(bagdir: Path, ep: Episode, topics: TopicMap) -> None:
             put("wrist_image", ns, _image(store, ns, ep.wrist[t]))
             put("joint_states", ns, _joint_state(store, ns, topics.joint_names, proprio[t]))
             put("action", ns, _joint_state(store, ns, topics.action_names, ep.actions[t]))
+            if ep.object_poses is not None:
+                put("object_poses", ns, _object_poses_msg(store, ns, contract.object_poses_frame,
+                                                          ep.object_poses.names, ep.object_poses.poses[t]))
         writer.set_custom_data(FORMAT_KEY, FORMAT_VALUE)
         writer.set_custom_data(CHECKSUM_KEY, json.dumps({k: f"{v:08x}" for k, v in crcs.items()}))
 
@@ -286,7 +311,7 @@ def _meta_counts(meta: dict | None, src: Path) -> dict[str, int]:
 
 
 def _select_connections(reader: Reader, src: Path, topics: TopicMap,
-                        roles: Iterable[str] = ROLES, optional: Iterable[str] = ("demo_info",),
+                        roles: Iterable[str] = ROLES, optional: Iterable[str] = OPTIONAL_ROLES,
                         hint: str = "Bags recorded with other topic names need a TopicMap.") -> dict[str, list]:
     """role -> the bag's connections of that role's topic, for each of ``roles``; a missing topic is
     an error unless the role is ``optional``, a wrong message type always is."""
@@ -472,6 +497,56 @@ def _pair_indices(streams: dict[str, _Stream], src: Path, pairing: str,
     return act[keep], steps
 
 
+def _decode_object_poses(streams: dict[str, _Stream], src: Path, stamps: np.ndarray,
+                         pairing: str) -> ObjectPoses | None:
+    """The optional object_poses stream as ObjectPoses over the episode's steps (None if absent)."""
+    s = streams.get("object_poses")
+    if s is None:
+        return None
+    where = f"{src}: topic {s.topic!r} (object_poses)"
+    if not s.msgs:
+        raise BagError(f"{where}: has no messages")
+    frame = load_contract().object_poses_frame
+    names = tuple(tr.child_frame_id for tr in s.msgs[0].transforms)
+    if len(set(names)) != len(names) or not all(names):
+        raise BagError(f"{where} message 0: child_frame_ids must be distinct non-empty object names, "
+                       f"got {list(names)}")
+    col = {n: j for j, n in enumerate(names)}
+    poses = np.empty((len(s.msgs), len(names), 7), dtype=np.float64)  # (N, n_objects, 7)
+    msg_stamps = np.empty(len(s.msgs), dtype=np.int64)
+    for i, m in enumerate(s.msgs):
+        got = [tr.child_frame_id for tr in m.transforms]
+        if len(got) != len(names) or set(got) != set(names):
+            raise BagError(f"{where} message {i}: objects {got} differ from message 0's {list(names)}")
+        stamp = None
+        for tr in m.transforms:
+            if tr.header.frame_id != frame:
+                raise BagError(f"{where} message {i}: {tr.child_frame_id!r} is in frame "
+                               f"{tr.header.frame_id!r}, expected {frame!r}")
+            ns = tr.header.stamp.sec * 10**9 + tr.header.stamp.nanosec
+            if stamp is not None and ns != stamp:
+                raise BagError(f"{where} message {i}: transforms carry different stamps")
+            stamp = ns
+            t, q = tr.transform.translation, tr.transform.rotation
+            poses[i, col[tr.child_frame_id]] = (t.x, t.y, t.z, q.x, q.y, q.z, q.w)
+        msg_stamps[i] = stamp if stamp else s.log_ns[i]
+    if pairing == "exact":
+        if len(s.msgs) != len(stamps):
+            raise BagError(f"{where}: {len(s.msgs)} messages for {len(stamps)} steps; a demo bag has "
+                           f"one object_poses message per control step")
+        bad = np.nonzero(msg_stamps != stamps)[0]
+        if len(bad):
+            raise BagError(f"{where} step {bad[0]}: stamp {msg_stamps[bad[0]]} differs from the action "
+                           f"stamp {stamps[bad[0]]}")
+        return ObjectPoses(names, poses)
+    order = np.argsort(msg_stamps, kind="stable")
+    j = np.searchsorted(msg_stamps[order], stamps, side="right") - 1  # latest at or before each step
+    if (j < 0).any():
+        k = int(np.argmax(j < 0))
+        raise BagError(f"{where}: step {k} (stamp {stamps[k]}) precedes the first object_poses message")
+    return ObjectPoses(names, poses[order[j]])
+
+
 def _decode_info(streams: dict[str, _Stream]) -> EpisodeInfo | None:
     s = streams.get("demo_info")
     if s is None or not s.msgs:
@@ -537,7 +612,8 @@ def read_episode(path: str | Path, topics: TopicMap | None = None, info: Episode
                  joint_pos=np.ascontiguousarray(proprio[:, :JOINT_DIM]),
                  gripper=np.ascontiguousarray(proprio[:, JOINT_DIM:]),
                  actions=actions[idx["action"]], stamps_ns=stamps.astype(np.int64),
-                 info=info if info is not None else (_decode_info(streams) or EpisodeInfo()))
+                 info=info if info is not None else (_decode_info(streams) or EpisodeInfo()),
+                 object_poses=_decode_object_poses(streams, loc, stamps.astype(np.int64), pairing))
     try:
         return ep.validate(source=str(loc))
     except ValueError as exc:

@@ -18,10 +18,13 @@ from robossm_ros.data.episode import ACTION_NAMES, PROPRIO_DIM
 from robossm_ros.resources import share_dir
 
 # Roles a bag's streams play, in the order they are documented in topics.yaml.
-ROLES = ("agentview_image", "wrist_image", "joint_states", "action", "demo_info")
+ROLES = ("agentview_image", "wrist_image", "joint_states", "action", "demo_info", "object_poses")
 IMAGE_ROLES = ("agentview_image", "wrist_image")
-# Roles every demonstration bag must have; demo_info is optional (foreign bags lack it).
+# Roles every demonstration bag must have; the others are optional (foreign bags lack them).
 REQUIRED_ROLES = ("agentview_image", "wrist_image", "joint_states", "action")
+OPTIONAL_ROLES = ("demo_info", "object_poses")
+# object_poses is training-only simulator ground truth: never a policy input, never published live.
+OBJECT_POSES_TYPE = "tf2_msgs/msg/TFMessage"
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,7 @@ class Contract:
     demo_info_type: str  # "robossm_ros_msgs/msg/DemoInfo"
     demo_info_msgdef: str  # text of DemoInfo.msg, for the rosbags typestore
     source: Path  # the msg_specs directory it was loaded from
+    object_poses_frame: str = "world"  # header.frame_id of every object_poses transform
 
     @property
     def period_ns(self) -> int:
@@ -91,6 +95,12 @@ def _parse(spec_dir: Path) -> Contract:
         # episode.py's ACTION_NAMES is the in-memory order; the wire must agree with it.
         raise _fail(path, f"topics.action.action_names must be {list(ACTION_NAMES)} "
                           f"(robossm_ros.data.episode.ACTION_NAMES), got {list(action_names)}")
+    if topics["object_poses"].type != OBJECT_POSES_TYPE:
+        raise _fail(path, f"topics.object_poses.type must be {OBJECT_POSES_TYPE!r}, "
+                          f"got {topics['object_poses'].type!r}")
+    frame = doc["topics"]["object_poses"].get("frame_id")
+    if not isinstance(frame, str) or not frame:
+        raise _fail(path, f"topics.object_poses.frame_id must be a non-empty frame name, got {frame!r}")
     msg_file = doc["topics"]["demo_info"].get("msg_file")
     if not msg_file:
         raise _fail(path, "topics.demo_info.msg_file must name the DemoInfo .msg file")
@@ -100,7 +110,7 @@ def _parse(spec_dir: Path) -> Contract:
     except OSError as exc:
         raise _fail(msg_path, f"cannot read the demo_info message definition: {exc}") from exc
     return Contract(float(rate), topics, joint_names, action_names, topics["demo_info"].type,
-                    msgdef, spec_dir)
+                    msgdef, spec_dir, frame)
 
 
 @functools.lru_cache(maxsize=None)
@@ -148,6 +158,8 @@ class TopicMap:
     """Topic of the 7-D action as sensor_msgs/JointState (name = action names, position = values)."""
     demo_info: str = _contract_name("demo_info")
     """Topic of the latched DemoInfo message (optional in bags; generated bags always have it)."""
+    object_poses: str = _contract_name("object_poses")
+    """Topic of tf2_msgs/TFMessage with every object's world pose per step (training-only, optional)."""
     namespace: str = "/"
     """Namespace that relative names resolve under, e.g. "/robot1"."""
     joint_names: tuple[str, ...] = field(default_factory=lambda: load_contract().joint_names)

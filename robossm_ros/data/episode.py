@@ -6,7 +6,10 @@ Conventions (the same everywhere: bags, training, evaluation, nodes):
 - ``joint_pos`` (T, 7) and ``gripper`` (T, 2) are float64, as in sensor_msgs/JointState;
 - ``actions`` (T, 7) float64: OSC_POSE delta (dx, dy, dz, droll, dpitch, dyaw) + gripper, in [-1, 1];
   ``actions[t]`` is the action taken after observing step t;
-- ``stamps_ns`` (T,) int64 nanoseconds, one per control step (20 Hz in generated demos).
+- ``stamps_ns`` (T,) int64 nanoseconds, one per control step (20 Hz in generated demos);
+- ``object_poses`` (optional, training-only ground truth from the simulator, never a policy input):
+  :class:`ObjectPoses` with ``poses`` (T, n_objects, 7) float64 = world-frame position xyz (m)
+  then quaternion (x, y, z, w), one row per name in ``names``.
 """
 from __future__ import annotations
 
@@ -35,6 +38,17 @@ class EpisodeInfo:
 
 
 @dataclass
+class ObjectPoses:
+    """Every object's pose per step: simulator ground truth for auxiliary training signals only."""
+
+    names: tuple[str, ...]  # (n_objects,) object / fixture names, the order of poses' axis 1
+    poses: np.ndarray  # (T, n_objects, 7) float64: x, y, z (m, world) then qx, qy, qz, qw
+
+    def __post_init__(self) -> None:
+        self.names = tuple(self.names)
+
+
+@dataclass
 class Episode:
     agentview: np.ndarray  # (T, H, W, 3) uint8
     wrist: np.ndarray  # (T, H, W, 3) uint8
@@ -43,6 +57,7 @@ class Episode:
     actions: np.ndarray  # (T, 7) float64
     stamps_ns: np.ndarray  # (T,) int64
     info: EpisodeInfo = field(default_factory=EpisodeInfo)
+    object_poses: ObjectPoses | None = None  # training-only; None when the bag/recording lacks it
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
@@ -88,4 +103,30 @@ class Episode:
                              f"{self.wrist.shape[1:]} image sizes differ")
         if T == 0:
             raise ValueError(f"{source}: episode has no steps")
+        if self.object_poses is not None:
+            self._validate_object_poses(source, T)
         return self
+
+    def _validate_object_poses(self, source: str, T: int) -> None:
+        op = self.object_poses
+        if not isinstance(op, ObjectPoses):
+            raise ValueError(f"{source}: field 'object_poses' must be an ObjectPoses or None, "
+                             f"got {type(op).__name__}")
+        names = op.names
+        if not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
+            raise ValueError(f"{source}: field 'object_poses.names' must be distinct non-empty "
+                             f"strings, got {list(names)}")
+        a = op.poses
+        if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.ndim != 3:
+            got = f"{getattr(a, 'dtype', type(a).__name__)} ndim={getattr(a, 'ndim', '?')}"
+            raise ValueError(f"{source}: field 'object_poses.poses' must be float64 with ndim=3, got {got}")
+        if a.shape[1:] != (len(names), 7):
+            raise ValueError(f"{source}: field 'object_poses.poses' must have shape (T, {len(names)}, 7) "
+                             f"(one xyz + xyzw quaternion per name), got {a.shape}")
+        if a.shape[0] != T:
+            raise ValueError(f"{source}: unequal stream lengths: 'object_poses' has {a.shape[0]} steps, "
+                             f"actions has {T}")
+        if not np.isfinite(a).all():
+            t, i, _ = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(f"{source}: field 'object_poses.poses' must be finite, got "
+                             f"{a[t, i].tolist()} for {names[i]!r} at step {t}")

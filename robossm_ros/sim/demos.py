@@ -29,7 +29,7 @@ from typing import Callable
 
 import numpy as np
 
-from robossm_ros.data.episode import CONTROL_RATE_HZ, Episode, EpisodeInfo
+from robossm_ros.data.episode import CONTROL_RATE_HZ, Episode, EpisodeInfo, ObjectPoses
 from robossm_ros.sim import suites as _suites
 from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE  # cheap: libero loads on first env
 
@@ -95,8 +95,32 @@ class ReplayMismatch(RuntimeError):
     """Replaying a successful expert run with cameras did not reproduce the success."""
 
 
+def _mat_to_quat_xyzw(mat: np.ndarray) -> np.ndarray:
+    """(4,) unit quaternion (x, y, z, w), w >= 0, of the (3, 3) rotation matrix ``mat`` (Shepperd)."""
+    m = np.asarray(mat, dtype=np.float64).reshape(3, 3)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
+    q = np.asarray(q, dtype=np.float64)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
 def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str) -> Episode:
     """Re-run ``actions`` from ``init_state_index`` with cameras on and record the Episode.
+
+    Also records every object's and fixture's world pose before each action (sorted names) as
+    ``Episode.object_poses``: training-only ground truth, never a policy input.
 
     Raises:
         ReplayMismatch: the replay does not succeed at the last action.
@@ -105,10 +129,16 @@ def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str) -
     obs = env.reset(init_state_index)
     T = len(actions)
     frames = {k: [] for k in ("agentview", "wrist", "joint_pos", "gripper")}
+    object_names = tuple(sorted(env.privileged()["objects"]))
+    poses = np.empty((T, len(object_names), 7), dtype=np.float64)  # (T, n_objects, xyz + quat xyzw)
     success = False
     for t in range(T):
         for k in frames:
             frames[k].append(obs[k])
+        objects = env.privileged()["objects"]
+        for i, name in enumerate(object_names):
+            poses[t, i, :3] = objects[name]["pos"]
+            poses[t, i, 3:] = _mat_to_quat_xyzw(objects[name]["mat"])
         obs, _, success = env.step(actions[t])
         if success and t < T - 1:
             raise ReplayMismatch(f"{env.task_name} init {init_state_index}: replay succeeded at "
@@ -124,6 +154,7 @@ def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str) -
         stamps_ns=np.arange(T, dtype=np.int64) * STEP_NS,
         info=EpisodeInfo(suite=suite, task=env.task_name, language=env.language,
                          init_state_index=int(init_state_index), success=True),
+        object_poses=ObjectPoses(object_names, poses),
     ).validate(source=f"{suite}/{env.task_name}/demo_{init_state_index:03d}")
 
 

@@ -159,7 +159,10 @@ def test_bag_layout_metadata_and_stamps(bag, episode):
     assert info["duration"]["nanoseconds"] == episode.stamps_ns[-1] - episode.stamps_ns[0]
     c = load_contract()
     by_name = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert "/" + c.topics["object_poses"].name not in by_name  # optional: only episodes with poses
     for role, spec in c.topics.items():
+        if role == "object_poses":
+            continue
         t = by_name["/" + spec.name]
         assert t["topic_metadata"]["type"] == spec.type
         assert t["message_count"] == (1 if role == "demo_info" else T)
