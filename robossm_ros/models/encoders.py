@@ -14,6 +14,7 @@ from torch import nn
 from robossm_ros.data.episode import CAMERAS, PROPRIO_DIM
 
 LANGUAGE_DIM = 384  # all-MiniLM-L6-v2 sentence embeddings
+FEATURE_SUFFIX = "_feat"  # batch key of a camera's precomputed CNN features: "agentview_feat", "wrist_feat"
 
 
 @dataclass
@@ -99,8 +100,17 @@ class ObservationEncoder(nn.Module):
             (B, T, d_model).
         """
         B, T = proprio.shape[:2]
-        feats = [self.cameras[cam](images[cam].reshape(B * T, *images[cam].shape[2:])).view(B, T, -1)
-                 for cam in CAMERAS]
+        cams = {cam: self.cameras[cam](images[cam].reshape(B * T, *images[cam].shape[2:])).view(B, T, -1)
+                for cam in CAMERAS}
+        return self.fuse_features(cams, proprio, language)
+
+    def fuse_features(self, camera_features: dict[str, torch.Tensor], proprio: torch.Tensor,
+                      language: torch.Tensor | None = None) -> torch.Tensor:
+        """The encoder after its camera CNNs: camera features (B, T, camera_feat) per camera (the CNNs'
+        outputs, e.g. precomputed once for frozen-encoder training), proprio (B, T, 9), language -> (B, T, d_model)."""
+        B, T = proprio.shape[:2]
+        dtype = self.fuse[0].weight.dtype
+        feats = [camera_features[cam].to(dtype) for cam in CAMERAS]
         feats.append(self.proprio(proprio))
         if self.use_language:
             lang = self.language(language.to(self.fuse[0].weight.dtype))  # (B, language_feat)

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from robossm_ros.data.episode import ACTION_DIM, CAMERAS, PROPRIO_DIM, Episode
-from robossm_ros.models.encoders import EncoderConfig, ObservationEncoder
+from robossm_ros.models.encoders import FEATURE_SUFFIX, EncoderConfig, ObservationEncoder
 
 LOSSES = ("l1", "mse")
 VARIANTS = {
@@ -171,16 +171,29 @@ class Normalizer(nn.Module):
         return a * self.actions_std + self.actions_mean
 
 
-def compute_normalization(episodes: Sequence[Episode]) -> dict:
-    """Mean/std of proprio and actions over every step of ``episodes`` (use training tasks only), in the
-    format :meth:`SequencePolicy.set_normalization` takes; std floored at STD_FLOOR."""
-    if not episodes:
-        raise ValueError("compute_normalization: no episodes given")
+def normalization_from_arrays(proprio: Sequence[np.ndarray], actions: Sequence[np.ndarray]) -> dict:
+    """Mean/std over every row of the given (T, 9) proprio and (T, 7) action arrays, in the format
+    :meth:`SequencePolicy.set_normalization` takes; std floored at STD_FLOOR (a constant axis, e.g. a
+    gripper that never moves, would otherwise divide by zero).
+
+    Raises:
+        ValueError: no arrays, or a non-finite value (naming the stream).
+    """
+    if not len(proprio) or not len(actions):
+        raise ValueError("normalization: no episodes given")
     out = {}
-    for name, arrs in (("proprio", [e.proprio for e in episodes]), ("actions", [e.actions for e in episodes])):
-        a = np.concatenate(arrs, axis=0).astype(np.float64)
+    for name, arrs in (("proprio", proprio), ("actions", actions)):
+        a = np.concatenate([np.asarray(x) for x in arrs], axis=0).astype(np.float64)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"normalization: {name} contains NaN or inf")
         out[name] = {"mean": a.mean(0).tolist(), "std": np.maximum(a.std(0), STD_FLOOR).tolist()}
     return out
+
+
+def compute_normalization(episodes: Sequence[Episode]) -> dict:
+    """Normalisation statistics over every step of ``episodes`` (use training tasks only); see
+    :func:`normalization_from_arrays`."""
+    return normalization_from_arrays([e.proprio for e in episodes], [e.actions for e in episodes])
 
 
 def dilate(episode: Episode, alpha: int) -> Episode:
@@ -244,8 +257,12 @@ class SequencePolicy(nn.Module):
         if not isinstance(batch, Mapping):
             raise ValueError(f"batch must be a dict of tensors, got {type(batch).__name__}")
         S = self.config.encoder.image_size
-        spec = {"agentview": (torch.uint8, (S, S, 3)), "wrist": (torch.uint8, (S, S, 3)),
-                "proprio": (None, (PROPRIO_DIM,))}
+        if any(f"{cam}{FEATURE_SUFFIX}" in batch for cam in CAMERAS):  # frozen-encoder training (features)
+            F_ = self.config.encoder.camera_feat
+            spec = {f"{cam}{FEATURE_SUFFIX}": (None, (F_,)) for cam in CAMERAS}
+        else:
+            spec = {"agentview": (torch.uint8, (S, S, 3)), "wrist": (torch.uint8, (S, S, 3))}
+        spec["proprio"] = (None, (PROPRIO_DIM,))
         if need_actions:
             spec.update(actions=(None, (ACTION_DIM,)), mask=(torch.bool, ()))
         B = T = None
@@ -304,11 +321,20 @@ class SequencePolicy(nn.Module):
         return torch.cat([self.encoder({"agentview": agentview[:, i:i + chunk], "wrist": wrist[:, i:i + chunk]},
                                        p[:, i:i + chunk], lang) for i in range(0, T, chunk)], dim=1)
 
+    def embed_features(self, camera_features: Mapping[str, torch.Tensor], proprio, language) -> torch.Tensor:
+        """(B, T, d_model) from precomputed camera features (B, T, camera_feat) per camera (the output of
+        ``encoder.cameras[cam]`` on that camera's frames), raw proprio and language: the encoder with its
+        camera CNNs skipped. Equal to :meth:`_embed` on the frames the features were computed from."""
+        p = self.normalizer.proprio(proprio)
+        lang = None if not self.config.use_language else torch.as_tensor(language, device=p.device)
+        return self.encoder.fuse_features(camera_features, p, lang)
+
     def forward(self, batch: Mapping) -> tuple[torch.Tensor, dict]:
         """Training loss on every valid step of prompt demos + query demo concatenated in time.
 
         Args:
-            batch: "agentview", "wrist" (B, T, H, W, 3) uint8; "proprio" (B, T, 9) float; "actions" (B, T, 7)
+            batch: "agentview", "wrist" (B, T, H, W, 3) uint8 (or, instead, "agentview_feat", "wrist_feat"
+                (B, T, camera_feat) float camera features, see :meth:`embed_features`); "proprio" (B, T, 9) float; "actions" (B, T, 7)
                 float (raw); "mask" (B, T) bool, False = trailing padding (no loss); "language" (B, 384)
                 float when the policy uses language.
 
@@ -320,7 +346,11 @@ class SequencePolicy(nn.Module):
             ValueError: naming the field with a wrong shape/dtype, NaN/inf, or a bad mask.
         """
         self._check_batch(batch, need_actions=True)
-        h = self._embed(batch["agentview"], batch["wrist"], batch["proprio"], batch.get("language"))
+        if f"{CAMERAS[0]}{FEATURE_SUFFIX}" in batch:
+            h = self.embed_features({cam: batch[f"{cam}{FEATURE_SUFFIX}"] for cam in CAMERAS}, batch["proprio"],
+                                    batch.get("language"))
+        else:
+            h = self._embed(batch["agentview"], batch["wrist"], batch["proprio"], batch.get("language"))
         feats, _ = self.backbone(h, None, 1.0, return_state=False)
         pred = self.head(feats)  # (B, T, 7) normalised actions
         pred = pred.to(torch.promote_types(pred.dtype, torch.float32))  # loss in >= fp32 even under autocast

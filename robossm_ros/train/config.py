@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 MODEL_TYPES = ("robossm", "icrt", "mtl_ssm", "mtl_tf")
+ENCODER_MODES = ("end_to_end", "frozen")
 
 
 @dataclass
@@ -28,7 +29,12 @@ class TrainConfig:
         augment: colour jitter + random masks (paper augmentation) on training samples.
         val_every: epochs between validation passes; ckpt_every: epochs between checkpoints.
         max_batches: cap on optimiser steps per epoch (0 = no cap; for smoke tests).
-        device: cpu or cuda; threads: torch intra-op threads (0 = torch default).
+        device: cpu or cuda; threads: torch intra-op threads (0 = every core of the machine).
+        encoder: "end_to_end" trains the camera CNNs with the rest; "frozen" keeps them fixed (from
+            ``encoder_from``) and trains from camera features computed once (robossm_ros/train/features.py),
+            ``feature_copies`` augmented copies per demo. Checkpoints hold the whole policy either way.
+        encoder_from: checkpoint (directory or ``pretrained:NAME``) whose camera CNNs a frozen run uses;
+            empty = the run's own initialisation.
         seed: base seed of sampling, augmentation and initialisation.
         cache_dir: training cache location (default: <out>/../cache/<image_size>px).
     """
@@ -57,6 +63,9 @@ class TrainConfig:
     threads: int = 0
     seed: int = 0
     cache_dir: str = ""
+    encoder: str = "end_to_end"
+    encoder_from: str = ""
+    feature_copies: int = 4
 
     def __post_init__(self):
         if self.model not in MODEL_TYPES:
@@ -72,5 +81,11 @@ class TrainConfig:
         if self.image_size < 32:
             raise ValueError(f"image_size={self.image_size}: expected >= 32")
         self.betas = tuple(self.betas)
+        if self.encoder not in ENCODER_MODES:
+            raise ValueError(f"encoder={self.encoder!r}: expected one of {ENCODER_MODES}")
+        if self.feature_copies < 0:
+            raise ValueError(f"feature_copies={self.feature_copies}: expected >= 0")
+        if self.threads < 0:
+            raise ValueError(f"threads={self.threads}: expected >= 0 (0 = every core)")
         if self.grad_clip < 0:
             raise ValueError(f"grad_clip={self.grad_clip}: expected >= 0 (0 = off)")

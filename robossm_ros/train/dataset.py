@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from robossm_ros.data.episode import CAMERAS
+from robossm_ros.models.encoders import FEATURE_SUFFIX
 from robossm_ros.train.cache import DemoCache
 
 
@@ -64,6 +66,10 @@ class ICILDataset:
         augment: augmentation, or None (validation).
         language: task -> (384,) embedding for the language-conditioned variants, or None.
         seed: base seed.
+        features: precomputed camera features (frozen-encoder training,
+            :mod:`robossm_ros.train.features`): samples then carry "<camera>_feat" (T, camera_feat) instead
+            of images; each demo of a sample takes one of the augmented copies (per camera) when
+            ``augment`` is set, the clean copy 0 otherwise.
 
     Raises:
         ValueError: a query's task has fewer than ``prompt_demos`` other episodes.
@@ -71,9 +77,9 @@ class ICILDataset:
 
     def __init__(self, cache: DemoCache, episodes: list[int], prompt_demos: int,
                  query_episodes: list[int] | None = None, augment: Augment | None = None,
-                 language: dict[str, np.ndarray] | None = None, seed: int = 0):
+                 language: dict[str, np.ndarray] | None = None, seed: int = 0, features=None):
         self.cache, self.prompt_demos, self.augment = cache, prompt_demos, augment
-        self.language, self.seed = language, seed
+        self.language, self.seed, self.features = language, seed, features
         self.by_task: dict[str, list[int]] = {}
         for i in episodes:
             self.by_task.setdefault(cache.episodes[i].task, []).append(i)
@@ -102,11 +108,19 @@ class ICILDataset:
         task = self.cache.episodes[q].task
         others = [i for i in self.by_task[task] if i != q]
         prompt = list(rng.choice(others, size=self.prompt_demos, replace=False)) if self.prompt_demos else []
-        parts = [self.cache.frames(int(i)) for i in prompt + [q]]
+        episodes = [int(i) for i in prompt + [q]]
+        parts = [self.cache.frames(i) for i in episodes]
         sample = {}
-        for key in ("agentview", "wrist"):
-            frames = [self.augment(p[key], rng) if self.augment else np.array(p[key]) for p in parts]
-            sample[key] = np.concatenate(frames)
+        if self.features is not None:
+            for cam in CAMERAS:
+                copies = (rng.integers(1, self.features.copies + 1, size=len(episodes))
+                          if self.augment and self.features.copies else np.zeros(len(episodes), int))
+                sample[f"{cam}{FEATURE_SUFFIX}"] = np.concatenate(
+                    [self.features.frames(i, int(c))[cam] for i, c in zip(episodes, copies)])
+        else:
+            for key in CAMERAS:
+                frames = [self.augment(p[key], rng) if self.augment else np.array(p[key]) for p in parts]
+                sample[key] = np.concatenate(frames)
         for key in ("proprio", "actions"):
             sample[key] = np.concatenate([p[key] for p in parts]).astype(np.float32)
         # query_mask marks the query steps (validation reports query-only loss as well)
@@ -121,7 +135,8 @@ def collate(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
     """Pad samples to the longest in time; ``mask`` is False on padding (excluded from the loss)."""
     T = max(len(s["actions"]) for s in samples)
     out: dict[str, torch.Tensor] = {}
-    for key in ("agentview", "wrist", "proprio", "actions", "query_mask"):
+    keys = [k for k in (*CAMERAS, *(f"{c}{FEATURE_SUFFIX}" for c in CAMERAS)) if k in samples[0]]
+    for key in (*keys, "proprio", "actions", "query_mask"):
         first = samples[0][key]
         buf = np.zeros((len(samples), T) + first.shape[1:], first.dtype)
         for b, s in enumerate(samples):

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from robossm_ros.models.policy import normalization_from_arrays
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
@@ -56,12 +57,42 @@ def split_episodes(cache, tasks: list[str], val_demos: int) -> tuple[list[int], 
     return train, val
 
 
-def normalization_stats(cache, episodes: list[int]) -> dict[str, np.ndarray]:
-    """Mean/std of proprio and actions over the given (training) episodes only."""
-    prop = np.concatenate([cache.frames(i)["proprio"] for i in episodes]).astype(np.float64)
-    act = np.concatenate([cache.frames(i)["actions"] for i in episodes]).astype(np.float64)
-    return {"proprio": {"mean": prop.mean(0), "std": prop.std(0)},
-            "actions": {"mean": act.mean(0), "std": act.std(0)}}
+def normalization_stats(cache, episodes: list[int]) -> dict:
+    """Mean/std (floored) of proprio and actions over the given (training) episodes only."""
+    try:
+        return normalization_from_arrays([cache.frames(i)["proprio"] for i in episodes],
+                                         [cache.frames(i)["actions"] for i in episodes])
+    except ValueError:  # name the bag that holds the bad value
+        for i in episodes:
+            for key in ("proprio", "actions"):
+                if not np.all(np.isfinite(cache.frames(i)[key])):
+                    raise ValueError(f"{cache.episodes[i].bag}: {key} contains NaN or inf") from None
+        raise
+
+
+def trainable_parameters(policy) -> list:
+    return [p for p in policy.parameters() if p.requires_grad]
+
+
+def freeze_cameras(policy, source: str = "") -> None:
+    """Fix the camera CNNs (optionally loaded from checkpoint ``source``) for frozen-encoder training.
+
+    Raises:
+        ValueError: the source checkpoint's cameras do not fit this policy (names the checkpoint).
+    """
+    if source:
+        from robossm_ros.models.checkpoint import load_policy
+
+        loaded = load_policy(source)
+        theirs, ours = loaded.config.encoder, policy.config.encoder
+        fields = ("image_size", "cnn_width", "camera_feat")
+        diff = {f: (getattr(theirs, f), getattr(ours, f)) for f in fields if getattr(theirs, f) != getattr(ours, f)}
+        if diff:
+            raise ValueError(f"{source}: its camera CNNs do not fit this model: "
+                             + ", ".join(f"encoder.{f} {a} (checkpoint) vs {b} (this run)" for f, (a, b) in diff.items()))
+        policy.encoder.cameras.load_state_dict(loaded.encoder.cameras.state_dict())
+    for p in policy.encoder.cameras.parameters():
+        p.requires_grad_(False)
 
 
 def cosine_lr(step: int, total: int, lr: float, lr_min: float) -> float:
@@ -82,8 +113,7 @@ class Trainer:
         self.rank, self.world = _dist()
         if cfg.batch_size % self.world:
             raise ValueError(f"batch_size={cfg.batch_size} must be divisible by the DDP world size {self.world}")
-        if cfg.threads:
-            torch.set_num_threads(cfg.threads)
+        torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
         cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else self.out.parent / "cache" / f"{cfg.image_size}px"
@@ -102,25 +132,44 @@ class Trainer:
             language = language_fn({self.cache.episodes[i].task: self.cache.episodes[i].language
                                     for i in self.train_eps + self.val_eps})
         aug = Augment() if cfg.augment else None
-        self.train_set = ICILDataset(self.cache, self.train_eps, cfg.prompt_demos, augment=aug,
-                                     language=language, seed=cfg.seed)
-        self.val_set = (ICILDataset(self.cache, self.train_eps + self.val_eps, cfg.prompt_demos,
-                                    query_episodes=self.val_eps, language=language, seed=cfg.seed + 1)
-                        if self.val_eps else None)
         torch.manual_seed(cfg.seed)
         self.device = torch.device(cfg.device)
         make = policy_factory or factory.build_policy
         self.policy = make(cfg).to(self.device)
         self.policy.set_normalization(self.stats)
+        self.features = None
+        if cfg.encoder == "frozen":
+            freeze_cameras(self.policy, cfg.encoder_from)
+            self.features = self._feature_cache(cache_dir.parent / "features", aug)
+        self.train_set = ICILDataset(self.cache, self.train_eps, cfg.prompt_demos, augment=aug,
+                                     language=language, seed=cfg.seed, features=self.features)
+        self.val_set = (ICILDataset(self.cache, self.train_eps + self.val_eps, cfg.prompt_demos,
+                                    query_episodes=self.val_eps, language=language, seed=cfg.seed + 1,
+                                    features=self.features)
+                        if self.val_eps else None)
         self.model = self.policy
         if self.world > 1:
             self.model = torch.nn.parallel.DistributedDataParallel(self.policy)
-        self.opt = torch.optim.AdamW(self.policy.parameters(), lr=cfg.lr, betas=cfg.betas,
+        self.opt = torch.optim.AdamW(trainable_parameters(self.policy), lr=cfg.lr, betas=cfg.betas,
                                      weight_decay=cfg.weight_decay)
         per_epoch = math.ceil(len(self.train_set) / cfg.batch_size)
         self.steps_per_epoch = min(per_epoch, cfg.max_batches) if cfg.max_batches else per_epoch
         self.total_steps = self.steps_per_epoch * cfg.epochs
         self.epoch, self.step = 0, 0
+
+    def _feature_cache(self, root: Path, aug):
+        """The frozen cameras' features of every cached frame (rank 0 builds, the others wait and open)."""
+        from robossm_ros.train.features import build_feature_cache
+
+        def build(quiet: bool):
+            return build_feature_cache(self.cache, self.policy.encoder.cameras, root,
+                                       copies=self.cfg.feature_copies if aug else 0, augment=aug,
+                                       seed=self.cfg.seed, quiet=quiet)
+
+        features = build(self.quiet) if self.rank == 0 else None
+        if self.world > 1:
+            torch.distributed.barrier()
+        return features if features is not None else build(True)
 
     # ----------------------------------------------------------------------------------------- io
     def _resume(self) -> None:
@@ -147,7 +196,8 @@ class Trainer:
         extra = {"train_config": asdict(self.cfg), "train_prompt_demos": self.cfg.prompt_demos,
                  "epoch": self.epoch, "step": self.step, "metrics": metrics,
                  "train_tasks": sorted({self.cache.episodes[i].task for i in self.train_eps}),
-                 "cache_fingerprint": self.cache.fingerprint}
+                 "cache_fingerprint": self.cache.fingerprint,
+                 "feature_cache": self.features.key if self.features is not None else None}
         tmp, last, old = self.out / "last.tmp", self.out / "last", self.out / "last.old"
         shutil.rmtree(tmp, ignore_errors=True)
         save_policy(self.policy, tmp, extra=extra)
@@ -227,7 +277,7 @@ class Trainer:
                 loss.backward()
                 if cfg.grad_clip > 0:  # after DDP's all-reduce: every rank clips the same global gradient
                     step_metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(
-                        self.policy.parameters(), cfg.grad_clip))
+                        trainable_parameters(self.policy), cfg.grad_clip))
                 self.opt.step()
                 self.step += 1
                 losses.append(step_metrics["global_loss"])
