@@ -93,8 +93,11 @@ def play(args: argparse.Namespace) -> int:
     from rclpy.duration import Duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
+    from robossm_ros.nodes.launcher import default_local_discovery
+
     contract = load_contract()
     ctx = rclpy.Context()
+    default_local_discovery()  # DDS on loopback unless the user set a discovery range
     rclpy.init(args=["bag_player", *getattr(args, "ros_args", [])], context=ctx)
     node = None
     try:

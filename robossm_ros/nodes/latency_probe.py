@@ -60,8 +60,10 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
     from sensor_msgs.msg import Image, JointState
 
     from robossm_ros.nodes import convert
+    from robossm_ros.nodes.launcher import default_local_discovery
 
     ctx = rclpy.Context()
+    default_local_discovery()  # DDS on loopback unless the user set a discovery range
     rclpy.init(context=ctx, domain_id=domain_id)
     node = rclpy.create_node("robossm_latency_probe", context=ctx)
     c = convert.wire_contract()

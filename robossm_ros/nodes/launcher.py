@@ -74,6 +74,30 @@ class DomainLease:
 
 
 # ------------------------------------------------------------------------------------ environment
+DISCOVERY_RANGE_VAR = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+
+
+def default_local_discovery(env: dict[str, str] | None = None) -> str:
+    """Confine DDS discovery to loopback unless the user chose a range: call before ``rclpy.init``.
+
+    Every process of this package that initialises rclpy itself (the node executables through
+    :mod:`robossm_ros.nodes.spin`, the parent of ``robossm eval --over-ros``, ``robossm bags play``,
+    the latency probe) calls this first: when ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is unset or empty it
+    becomes ``LOCALHOST`` (rcl reads it at ``rclpy.init``); a value the user set (``SUBNET`` to reach
+    other machines, ``OFF``, ...) is kept.
+
+    Args:
+        env: the environment to update (default ``os.environ``, which is what rcl reads).
+
+    Returns:
+        the effective range.
+    """
+    env = os.environ if env is None else env
+    if not env.get(DISCOVERY_RANGE_VAR, "").strip():
+        env[DISCOVERY_RANGE_VAR] = "LOCALHOST"
+    return env[DISCOVERY_RANGE_VAR]
+
+
 def package_prefix(install: str | Path) -> Path:
     """The package prefix inside a colcon install base (``<install>/robossm_ros``) or the prefix itself.
 

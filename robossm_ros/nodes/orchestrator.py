@@ -22,6 +22,7 @@ from std_srvs.srv import Trigger
 
 from robossm_ros.eval.video import write_video
 from robossm_ros.nodes import convert
+from robossm_ros.nodes.launcher import default_local_discovery
 
 OUTCOME_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -38,6 +39,7 @@ class Orchestrator:
     def __init__(self, domain_id: int, processes, video_dir: str | None = None):
         self.processes = processes
         self.ctx = rclpy.Context()
+        default_local_discovery()  # DDS on loopback unless the user set a discovery range
         rclpy.init(context=self.ctx, domain_id=domain_id)
         self.node = rclpy.create_node("robossm_eval_over_ros", context=self.ctx)
         self.outcomes: dict[int, dict] = {}

@@ -6,6 +6,8 @@ import sys
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
+from robossm_ros.nodes.launcher import default_local_discovery
+
 
 def spin_node(make_node, name: str, args: list[str] | None = None,
               startup_errors: tuple[type[BaseException], ...] = (ValueError,)) -> int:
@@ -15,6 +17,7 @@ def spin_node(make_node, name: str, args: list[str] | None = None,
         0 on a normal stop; 2 when start-up failed with one of ``startup_errors`` (bad parameters,
         checkpoint or bags), after printing ``name: message`` to stderr.
     """
+    default_local_discovery()  # DDS on loopback unless the user set a discovery range
     rclpy.init(args=args)
     node = None
     try:

@@ -7,6 +7,8 @@ import time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
+from robossm_ros.nodes.launcher import default_local_discovery
+
 
 class TestNode:
     """A helper node joining ``domain_id``; use as a context manager."""
@@ -15,6 +17,7 @@ class TestNode:
 
     def __init__(self, domain_id: int, name: str = "test_harness"):
         self.ctx = rclpy.Context()
+        default_local_discovery()
         rclpy.init(context=self.ctx, domain_id=domain_id)
         self.node = rclpy.create_node(name, context=self.ctx)
         self.executor = SingleThreadedExecutor(context=self.ctx)
