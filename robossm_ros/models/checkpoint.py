@@ -141,7 +141,8 @@ def load_policy(path, device: str | torch.device = "cpu") -> SequencePolicy:
 
     Raises:
         CheckpointError (a ValueError): missing file, bad JSON, missing/unknown key, other format version,
-            missing or unexpected weight, shape or dtype mismatch, corrupt weights file; naming file and key.
+            missing or unexpected weight, shape or dtype mismatch, a NaN or inf weight, corrupt weights file;
+            naming file and key.
     """
     root = resolve_checkpoint(path)
     meta = read_checkpoint_info(root)
@@ -174,6 +175,11 @@ def load_policy(path, device: str | torch.device = "cpu") -> SequencePolicy:
                                           f"{cfg_path.name} gives {tuple(ref.shape)}")
                 if t.dtype != ref.dtype:
                     raise CheckpointError(f"{w_path}: key {key!r} is {t.dtype}, {cfg_path.name} says {ref.dtype}")
+                if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                    # a NaN weight would load, report ready and answer nothing (every action NaN)
+                    bad = int((~torch.isfinite(t)).sum())
+                    raise CheckpointError(f"{w_path}: key {key!r} has {bad} non-finite value(s) (NaN or inf) "
+                                          f"of {t.numel()}: a corrupt or diverged checkpoint")
                 state[key] = t
     except SafetensorError as exc:
         raise CheckpointError(f"{w_path}: not a readable safetensors file ({exc})") from None

@@ -130,6 +130,10 @@ WEIGHT_CASES = [
     ("renamed key", rename_one, "missing weight key"),
     ("shape mismatch", lambda t: t.update({"head.2.bias": torch.zeros(8)}), r"head\.2\.bias.*shape"),
     ("dtype mismatch", lambda t: t.update({"head.2.bias": t["head.2.bias"].double()}), r"head\.2\.bias.*float64"),
+    # a NaN / inf weight used to load: the node said ready and never answered (issue 12)
+    ("nan weight", lambda t: t["head.0.weight"].view(-1).__setitem__(3, float("nan")),
+     r"head\.0\.weight.*1 non-finite"),
+    ("inf weight", lambda t: t["head.2.bias"].__setitem__(0, float("inf")), r"head\.2\.bias.*non-finite"),
 ]
 
 
