@@ -71,30 +71,28 @@ def select_init_states(n_init_states: int, excluded: set[int], episodes: int, po
 
 
 class ResultsFile:
-    """Append-only JSON-lines file of episode outcomes; the unit of resumption is an episode."""
+    """Append-only JSON-lines file of episode outcomes; the unit of resumption is an episode.
+
+    A half-written last line (a run killed mid-write) is skipped on reading and the next record starts
+    on a fresh line (see :mod:`robossm_ros.jsonl`): nothing already written is lost.
+    """
 
     def __init__(self, path: str | Path):
+        from robossm_ros.jsonl import read_jsonl
+
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.rows: list[dict] = []
-        if self.path.exists():
-            for n, line in enumerate(self.path.read_text().splitlines(), 1):
-                if not line.strip():
-                    continue
-                try:
-                    self.rows.append(json.loads(line))
-                except json.JSONDecodeError:
-                    # a line cut short by an interrupted write: that episode is simply redone
-                    print(f"[eval] {self.path}:{n}: ignoring an incomplete line", flush=True)
+        # a line cut short by an interrupted write is ignored (with a note): that episode is simply redone
+        self.rows: list[dict] = [r for r in read_jsonl(self.path) if "point" in r and "episode" in r]
         self.done = {(r["point"], r["episode"]) for r in self.rows}
 
     def has(self, point: Point, episode: int) -> bool:
         return (point.key(), episode) in self.done
 
     def append(self, point: Point, episode: int, outcome: dict, extra: dict) -> None:
+        from robossm_ros.jsonl import append_jsonl
+
         row = {"point": point.key(), "episode": episode, **asdict(point), **outcome, **extra}
-        with open(self.path, "a") as f:
-            f.write(json.dumps(row) + "\n")
-            f.flush()
+        append_jsonl(self.path, row)
         self.rows.append(row)
         self.done.add((point.key(), episode))

@@ -44,6 +44,11 @@ def test_results_file_resumes_and_ignores_torn_line(tmp_path):
         f.write('{"point": "torn')  # an interrupted write
     again = ResultsFile(path)
     assert again.has(p, 0) and not again.has(p, 1) and len(again.rows) == 1
+    # the next record starts on a fresh line: it is not glued onto the torn one (issue 12)
+    again.append(p, 1, {"success": False, "score": 0.0, "steps": 5}, {})
+    third = ResultsFile(path)
+    assert third.has(p, 0) and third.has(p, 1) and len(third.rows) == 2
+    assert path.read_text().splitlines()[1] == '{"point": "torn'
 
 
 def test_summary_mean_std_over_seeds():
