@@ -82,9 +82,13 @@ def main(argv: list[str] | None = None) -> int:
         return offline_main([a for a in argv if a != "--offline"])
     args = build_parser().parse_args(argv)
     from robossm_ros.eval import presets as P
-    from robossm_ros.eval.protocol import Point, ResultsFile
+    from robossm_ros.eval.protocol import ResultsFile
 
-    preset = P.get_preset(args.preset) if args.preset else None
+    try:
+        preset = P.get_preset(args.preset) if args.preset else None
+    except KeyError as exc:
+        print(f"robossm eval: {exc.args[0]}", file=sys.stderr)
+        return 2
     x = preset.x if preset else ("prompt_demos" if not (args.gamma or args.dilation) else
                                  ("gamma" if args.gamma else "dilation"))
     title = preset.title if preset else "evaluation"
@@ -95,6 +99,20 @@ def main(argv: list[str] | None = None) -> int:
     if not args.checkpoint or not args.bags:
         print("robossm eval: --checkpoint and --bags are required", file=sys.stderr)
         return 2
+    try:
+        # every input is read inside this block (checkpoints' config.json first of all): a missing,
+        # invalid or future-format checkpoint, an unknown suite or too few bags is one line, not a traceback
+        res = _evaluate(args, preset, out)
+    except (ValueError, FileNotFoundError, KeyError) as exc:  # CheckpointError and BagError are ValueErrors
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"robossm eval: {msg}", file=sys.stderr)
+        return 1
+    return _write_report(res.rows, x, title, out)
+
+
+def _evaluate(args, preset, out: Path):
+    """The evaluation points of ``args`` (checkpoints x tasks x N x alpha x gamma x seed), evaluated."""
+    from robossm_ros.eval.protocol import Point
     from robossm_ros.eval.runner import evaluate
     from robossm_ros.models.checkpoint import read_checkpoint_info
     from robossm_ros.sim import suites
@@ -122,14 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(vars(args) | {"suite": suite, "tasks": tasks}, indent=1, default=str))
     partial = preset.partial_credit if preset else suites.get_suite(suite).partial_credit
-    try:
-        res = evaluate(points, args.bags, out / "episodes.jsonl", episodes=args.episodes, workers=args.workers,
-                       threads=args.threads, device=args.device, max_steps=args.max_steps, partial_credit=partial,
-                       videos=args.videos, tsne=args.tsne or (preset.tsne if preset else 0))
-    except (ValueError, FileNotFoundError) as exc:  # too few bags / init states, a bad bag or checkpoint
-        print(f"robossm eval: {exc}", file=sys.stderr)
-        return 1
-    return _write_report(res.rows, x, title, out)
+    return evaluate(points, args.bags, out / "episodes.jsonl", episodes=args.episodes, workers=args.workers,
+                    threads=args.threads, device=args.device, max_steps=args.max_steps, partial_credit=partial,
+                    videos=args.videos, tsne=args.tsne or (preset.tsne if preset else 0))
 
 
 def _write_report(rows: list[dict], x: str, title: str, out: Path) -> int:

@@ -124,3 +124,31 @@ def test_cli_too_few_prompt_bags_is_a_clear_error(tmp_path, capsys):
                "--prompt-demos", "1", "--seeds", "0", "--episodes", "1", "--threads", "0",
                "--out", str(tmp_path / "out")])
     assert rc == 1 and "--threads must be at least 1, got 0" in capsys.readouterr().err
+
+
+def test_cli_bad_checkpoint_is_one_line_not_a_traceback(tmp_path, capsys):
+    """A missing, invalid or future-format checkpoint: `robossm eval` exits 1 with one line naming the
+    file (its config.json used to be read before the error handling: a traceback)."""
+    import json
+
+    from robossm_ros.cli import main
+
+    (tmp_path / "bags").mkdir()
+    good = save_policy(RoboSSMPolicy(RoboSSMConfig.from_name("tiny")), tmp_path / "ck")
+    broken = save_policy(RoboSSMPolicy(RoboSSMConfig.from_name("tiny")), tmp_path / "broken")
+    (broken / "config.json").write_text("{not json")
+    future = save_policy(RoboSSMPolicy(RoboSSMConfig.from_name("tiny")), tmp_path / "future")
+    meta = json.loads((future / "config.json").read_text())
+    (future / "config.json").write_text(json.dumps(meta | {"format_version": 99}))
+    cases = {tmp_path / "missing": "not a checkpoint directory", broken: "not valid JSON",
+             future: "'format_version' is 99"}
+    for ckpt, why in cases.items():
+        for spec in (str(ckpt), f"m={ckpt}"):
+            rc = main(["eval", "--checkpoint", spec, "--checkpoint", f"ok={good}", "--bags", str(tmp_path / "bags"),
+                       "--tasks", TASK, "--seeds", "0", "--episodes", "1", "--out", str(tmp_path / "out")])
+            err = capsys.readouterr().err
+            assert rc == 1 and "Traceback" not in err, err
+            assert err.startswith("robossm eval: ") and str(ckpt) in err and why in err, err
+            assert len(err.strip().splitlines()) == 1, err
+    rc = main(["eval", "--checkpoint", str(good), "--bags", str(tmp_path / "bags"), "--preset", "nope"])
+    assert rc == 2 and "unknown preset 'nope'" in capsys.readouterr().err
