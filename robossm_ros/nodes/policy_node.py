@@ -47,39 +47,17 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from robossm_ros.models.finite import NonFiniteError, checked_step
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.convert import ConversionError
+from robossm_ros.nodes.params import MODES, bag_list, request_problem, validate_parameter  # noqa: F401
+from robossm_ros.nodes.prompt import PromptManager, instruction_embedding, warm_up
 from robossm_ros.nodes.spin import spin_node
 from robossm_ros.nodes.recorder import DemoRecorder
 from robossm_ros.nodes.sync import ObservationSync, RateMeter, RollingStats
 
-MODES = ("realtime", "lockstep")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 NS = 1_000_000_000
-
-
-def validate_parameter(name: str, value) -> str | None:
-    """Why ``value`` is not acceptable for parameter ``name`` (None if it is). ROS-free; tested."""
-    number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if name == "checkpoint" and not value:
-        return "checkpoint must name a checkpoint (a .safetensors file or its directory)"
-    if name == "control_rate_hz" and not (number and 0 < value <= 1000):
-        return f"control_rate_hz must be in (0, 1000], got {value!r}"
-    if name == "gamma" and not (number and 0 < value <= 1):
-        return f"gamma (beta-scaling) must be in (0, 1], got {value!r}"
-    if name == "max_obs_age_s" and not (number and value > 0):
-        return f"max_obs_age_s must be > 0, got {value!r}"
-    if name == "mode" and value not in MODES:
-        return f"mode must be one of {MODES}, got {value!r}"
-    if name == "torch_threads" and not (isinstance(value, int) and value >= 0):
-        return f"torch_threads must be an int >= 0 (0 = torch's default), got {value!r}"
-    if name == "record_max_steps" and not (isinstance(value, int) and value > 0):
-        return f"record_max_steps must be an int > 0, got {value!r}"
-    if name == "diagnostics_period_s" and not (number and value > 0):
-        return f"diagnostics_period_s must be > 0, got {value!r}"
-    if name == "device" and not (isinstance(value, str) and value.split(":")[0] in ("cpu", "cuda", "mps")):
-        return f"device must be cpu, cuda, cuda:N or mps, got {value!r}"
-    return None
 
 
 class PolicyNode(Node):
@@ -99,11 +77,25 @@ class PolicyNode(Node):
         self._step_ms = RollingStats()
         self._obs_to_action_ms = RollingStats()
         self._rate = RateMeter()
-        self._counts = {"stale": 0, "missing": 0, "errors": 0}
+        self._counts = {"stale": 0, "missing": 0, "errors": 0, "rejected": 0, "old": 0}
         self._dropped = {n: 0 for n in ("agentview", "wrist", "joint_states", "action")}
         self._last_problem = ""
         self._create_interfaces()
         self.get_logger().info(f"ready ({self.mode}); prompt {self.prompt.describe()}")
+
+    def set_parameters_atomically(self, parameter_list):
+        """Refuse, with a reason naming the parameter and what it expects, what rclpy would refuse
+        with "expected '3' got '4'" or "undeclared parameter(s): []"; the rest goes to rclpy (and on to
+        :meth:`_on_set_parameters`). Both parameter services (and ``ros2 param set``) come through here."""
+        declared = {}
+        for name in self.list_parameters([], 0).names:
+            d = self.describe_parameter(name)
+            declared[name] = (None if d.dynamic_typing else Parameter.Type(d.type).name, bool(d.read_only))
+        bad = request_problem([(p.name, p.type_.name, p.value) for p in parameter_list], declared, self.get_name())
+        if bad:
+            self.get_logger().warning(f"parameter change refused: {bad}")
+            return SetParametersResult(successful=False, reason=bad)
+        return super().set_parameters_atomically(parameter_list)
 
     def _declare_parameters(self) -> None:
         ro = ParameterDescriptor(read_only=True, description="fixed at start-up: restart the node to change it")
@@ -113,8 +105,9 @@ class PolicyNode(Node):
         self.declare_parameter("torch_threads", 1, ro)
         self.declare_parameter("compile", False, ro)
         self.declare_parameter("compile_step", False, ro)
-        self.declare_parameter("prompt_bags", Parameter.Type.STRING_ARRAY,
-                               ParameterDescriptor(description="bag files, directories of bags or globs"))
+        # any type: `prompt_bags:=[]` arrives untyped (or as a byte array), and an unset list is no prompt
+        self.declare_parameter("prompt_bags", [], ParameterDescriptor(
+            dynamic_typing=True, description="bag files, directories of bags or globs (a list of strings)"))
         self.declare_parameter("control_rate_hz", convert.wire_contract().control_rate_hz)
         self.declare_parameter("gamma", 1.0)
         self.declare_parameter("instruction", "", ParameterDescriptor(
@@ -124,7 +117,7 @@ class PolicyNode(Node):
         self.declare_parameter("record_max_steps", 5000)
         self.declare_parameter("diagnostics_period_s", 1.0)
         for name in ("checkpoint", "device", "mode", "torch_threads", "control_rate_hz", "gamma", "max_obs_age_s",
-                     "record_max_steps", "diagnostics_period_s"):
+                     "record_max_steps", "diagnostics_period_s", "prompt_bags"):
             bad = validate_parameter(name, self.get_parameter(name).value)
             if bad:
                 raise ValueError(bad)
@@ -134,7 +127,6 @@ class PolicyNode(Node):
         import torch
 
         from robossm_ros.models.checkpoint import load_policy
-        from robossm_ros.nodes.prompt import PromptManager, instruction_embedding
 
         log = self.get_logger()
         if self._p("torch_threads") > 0:
@@ -151,9 +143,11 @@ class PolicyNode(Node):
             # torch.compile the control step (encoder, and RoboSSM's Longhorn step): compiled here, before
             # the services appear, so the first real observation is answered at full speed
             self.policy.set_runtime(compile_step=True)
-            log.info(f"compiled the control step in {self.policy.warm_up_step():.1f} s")
+        # before ready: a fresh process's first prefill and step pay compilation / kernel set-up (the
+        # first 32-demo prefill took ~9x a warm one), which a prompt set at run time must not
+        log.info(warm_up(self.policy))
         self.image_hw = _policy_image_hw(self.policy)  # messages of another size are dropped
-        sources = list(self._p("prompt_bags") or [])
+        sources = bag_list(self._p("prompt_bags"))
         language = None
         if self.policy.config.use_language:
             language, text = instruction_embedding(self._p("instruction"), sources)
@@ -198,30 +192,46 @@ class PolicyNode(Node):
 
     # ----------------------------------------------------------------------------- parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            bad = validate_parameter(p.name, p.value)
+        """Apply a (possibly multi-parameter) change atomically: every prompt change (bags, gamma,
+        instruction) is computed in one :meth:`PromptManager.update` that leaves the prompt untouched
+        on error, and the timers / recorder change only once that succeeded."""
+        new = {p.name: p.value for p in params}
+        for name, value in new.items():
+            bad = validate_parameter(name, value)
             if bad:
                 return SetParametersResult(successful=False, reason=bad)
+        change = {}
         try:
-            for p in params:
-                if p.name == "prompt_bags":
-                    if self._clearing:
-                        msg = self.prompt.clear()
-                    else:
-                        msg = self.prompt.set_sources(list(p.value or []))
-                    self._prompt_changed(msg)
-                elif p.name == "instruction" and self.policy.config.use_language:
-                    language, text = instruction_embedding(p.value, list(self._p("prompt_bags") or []))
-                    self._prompt_changed(f"instruction {text!r}: " + self.prompt.set_language(language))
-                elif p.name == "gamma" and p.value != self.prompt.gamma:
-                    self._prompt_changed(self.prompt.set_gamma(p.value))
-                elif p.name == "max_obs_age_s":
-                    self.sync.max_age_ns = int(p.value * NS)
-                elif p.name == "control_rate_hz" and self._control_timer is not None:
-                    self.destroy_timer(self._control_timer)
-                    self._control_timer = self.create_timer(1.0 / p.value, self._control_tick)
-        except Exception as exc:  # a bad bag: reject the update, the prompt stays as it was
-            return SetParametersResult(successful=False, reason=f"{type(exc).__name__}: {exc}")
+            if "prompt_bags" in new:
+                if self._clearing:
+                    change["clear"] = True
+                else:
+                    change["sources"] = bag_list(new["prompt_bags"])
+            if "gamma" in new and new["gamma"] != self.prompt.gamma:
+                change["gamma"] = new["gamma"]
+            if "instruction" in new and self.policy.config.use_language:
+                bags = change.get("sources", bag_list(self._p("prompt_bags")))
+                change["language"], text = instruction_embedding(new["instruction"], bags)
+            if change:
+                msg = self.prompt.update(**change)
+                if "language" in change:
+                    msg = f"instruction {text!r}: {msg}"
+                self._prompt_changed(msg)
+        except Exception as exc:  # a bad bag, an empty instruction: refused, the prompt stays as it was
+            names = ", ".join(n for n in ("prompt_bags", "gamma", "instruction") if n in new)
+            reason = f"{names}: {type(exc).__name__}: {exc} (nothing was changed)"
+            self.get_logger().warning(f"parameter change refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        if "max_obs_age_s" in new:
+            self.sync.max_age_ns = int(new["max_obs_age_s"] * NS)
+        if "control_rate_hz" in new and self._control_timer is not None:
+            self.destroy_timer(self._control_timer)
+            self._control_timer = self.create_timer(1.0 / new["control_rate_hz"], self._control_tick)
+        if "diagnostics_period_s" in new:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = self.create_timer(new["diagnostics_period_s"], self._publish_diagnostics)
+        if "record_max_steps" in new:
+            self.recorder.max_steps = int(new["record_max_steps"])  # the cap of this and later recordings
         return SetParametersResult(successful=True)
 
     def _prompt_changed(self, description: str) -> None:
@@ -260,7 +270,11 @@ class PolicyNode(Node):
 
     def _put(self, name: str, stamp: int, value) -> None:
         self.recorder.put_obs(name, stamp, value)
-        self.sync.put(name, stamp, value)
+        dropped = self.sync.put(name, stamp, value)
+        if dropped:  # lockstep: older than the last answered observation, so never answerable
+            self._counts["old"] += 1
+            self._last_problem = dropped
+            self.get_logger().warning(dropped, throttle_duration_sec=2.0)
         if self.mode == "lockstep" and not self.recorder.active:
             self._answer(self.sync.take(0))
 
@@ -310,13 +324,22 @@ class PolicyNode(Node):
                           "joint_pos": jp, "gripper": gr})
         t0 = time.perf_counter()
         try:
-            action, self.state = self.policy.step(obs, self.state, gamma=self.prompt.gamma)
+            # checked in the model's dtype before the state is replaced: a finite but huge joint value
+            # (1e38, 1e300) used to overflow inside the model and poison the state until ~/reset
+            action, state = checked_step(self.policy, obs, self.state, gamma=self.prompt.gamma)
             msg = convert.action_to_msg(clip_action(np.asarray(action, np.float64).reshape(-1)), stamp)
+        except NonFiniteError as exc:  # refuse this observation, keep the previous state
+            self._counts["rejected"] += 1
+            self._cached = None  # a re-send of this observation must not get an older observation's action
+            self._last_problem = f"observation {stamp / NS:.3f} s rejected, state kept: {exc}"
+            self.get_logger().warning(self._last_problem, throttle_duration_sec=2.0)
+            return
         except Exception as exc:  # never die in the control loop; say why there is no action
             self._counts["errors"] += 1
             self._last_problem = f"policy step failed: {type(exc).__name__}: {exc}"
             self.get_logger().error(self._last_problem, throttle_duration_sec=2.0)
             return
+        self.state = state
         self._pub_action.publish(msg)
         self._cached = msg
         self._steps_since_reset += 1
@@ -397,6 +420,7 @@ class PolicyNode(Node):
             "recording": str(self.recorder.active), "recorded_actions": str(self.recorder.n_actions),
             "stale_ticks": str(self._counts["stale"]), "missing_ticks": str(self._counts["missing"]),
             "step_errors": str(self._counts["errors"]),
+            "rejected_observations": str(self._counts["rejected"]), "dropped_old": str(self._counts["old"]),
             **{f"dropped_{k}": str(v) for k, v in self._dropped.items()},
             "model": _model_name(self.policy), "checkpoint": str(self._p("checkpoint")),
         }

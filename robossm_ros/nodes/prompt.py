@@ -10,6 +10,10 @@ Ordering rule: demonstrations are in the order they were added; bag sources in t
 (the bags of one directory or glob sorted by path). Replacing the bag list with one that
 does not merely append to it rebuilds the prompt as: the new list's bags, then the live-recorded
 demos, and prefills it from scratch; so does a change of gamma (beta-scaling applies to prefill).
+Every change is atomic (:meth:`PromptManager.update`): all bags are read and checked, and the new state
+is prefilled and checked finite, before anything changes; on any error the prompt stays as it was.
+A demonstration whose proprio does not survive the policy's normalisation in its dtype (a finite but
+huge joint value) is refused naming its bag: it would poison the kept state for good.
 
 Language (the `w/ lang` and MTL checkpoints): the task instruction's embedding is part of the state
 from the start, so it is set before any demo (``language=``) and a change rebuilds the prompt. MTL
@@ -22,6 +26,9 @@ from dataclasses import dataclass
 
 from robossm_ros.data.bagio import read_episodes
 from robossm_ros.data.episode import Episode
+from robossm_ros.models.finite import proprio_problem, state_problem
+
+_KEEP = object()  # "leave this as it is" (None is a valid language: no language)
 
 
 @dataclass
@@ -80,11 +87,63 @@ class PromptManager:
         return bool(self.policy.config.use_prompts)
 
     # ------------------------------------------------------------------ changes
+    def update(self, sources: list[str] | None = None, gamma: float | None = None, language=_KEEP,
+               clear: bool = False) -> str:
+        """Change any of the bag sources, gamma and the language embedding at once, atomically.
+
+        Every bag is read and checked and the new state prefilled (and checked finite) before anything
+        changes: on any error the prompt (sources, demos, gamma, language, state) stays exactly as it was.
+
+        Args:
+            sources: the new bag list (see :meth:`set_sources`); None keeps it.
+            gamma: the new beta-scaling; None keeps it.
+            language: the new instruction embedding (policies with language); omitted keeps it.
+            clear: drop every demonstration, bags and live ones (``sources`` is then ignored).
+
+        Returns:
+            a one-line description of the new prompt.
+
+        Raises:
+            BagError: a source matches no bag, or a bag cannot be read (names the file);
+            ValueError: demos for an MTL policy, a bag whose values do not survive the model's dtype.
+        """
+        new_gamma = self.gamma if gamma is None else float(gamma)
+        new_language = self.language if language is _KEEP else language
+        rebuild = new_gamma != self.gamma or language is not _KEEP
+        new_sources, added = self.sources, []
+        demos = list(self.demos)
+        if clear:
+            new_sources, demos, rebuild = [], [], True
+        elif sources is not None:
+            new_sources = [str(s) for s in sources]
+            if new_sources and not self.takes_demos:
+                raise ValueError("this checkpoint is an MTL policy: it was trained without prompts and takes "
+                                 "no demonstrations (leave prompt_bags empty)")
+            if not rebuild and new_sources[: len(self.sources)] == self.sources:  # an append: extend the state
+                added = self._read(new_sources[len(self.sources):])
+            else:
+                demos = self._read(new_sources) + [d for d in demos if d.live]
+                rebuild = True
+        t0 = time.perf_counter()
+        if rebuild:
+            state = self._prefill(demos, new_gamma, new_language)
+        elif added:
+            # prefill continuing from the kept state == prefill of the whole prompt (the model is causal)
+            state = self.policy.prefill([d.episode for d in added], gamma=self.gamma, state=self._state)
+            demos = demos + added
+        else:
+            state = self._state
+        self._check_state(state, since=0 if rebuild else self._state.steps,
+                          what=[d.source for d in (demos if rebuild else added)])
+        prefill_s = time.perf_counter() - t0 if (rebuild or added) else self.last_prefill_s
+        # commit: nothing above changed self
+        self.sources, self.demos, self.gamma, self.language = new_sources, demos, new_gamma, new_language
+        self._state, self.last_prefill_s = state, prefill_s
+        return self.describe()
+
     def set_language(self, language) -> str:
         """Set the instruction embedding (policies with language); the prompt is prefilled again."""
-        self.language = language
-        self._rebuild(list(self.demos))
-        return self.describe()
+        return self.update(language=language)
 
     def set_sources(self, sources: list[str]) -> str:
         """Make the bag part of the prompt ``sources`` (paths, directories of bags, globs).
@@ -97,20 +156,7 @@ class PromptManager:
         Raises:
             BagError: a source matches no bag, or a bag cannot be read (names the file).
         """
-        sources = [str(s) for s in sources]
-        if sources and not self.takes_demos:
-            raise ValueError("this checkpoint is an MTL policy: it was trained without prompts and takes "
-                             "no demonstrations (leave prompt_bags empty)")
-        if sources[: len(self.sources)] == self.sources:  # an append: extend the kept state
-            added = self._read(sources[len(self.sources):])
-            self._extend(added)
-            self.sources = sources
-            return self.describe()
-        bags = self._read(sources)
-        live = [d for d in self.demos if d.live]
-        self._rebuild(bags + live)
-        self.sources = sources
-        return self.describe()
+        return self.update(sources=sources)
 
     def add_live(self, episode: Episode) -> str:
         """Append a demonstration recorded from the topics; returns the new description."""
@@ -118,21 +164,22 @@ class PromptManager:
             raise ValueError("this checkpoint is an MTL policy: it takes no demonstrations")
         episode.validate("live recording")
         self._check_size(episode, "live recording")
+        self._check_values(episode, "live recording")
+        demo = PromptDemo(episode, f"live:{self._live_count + 1}", live=True)
+        t0 = time.perf_counter()
+        state = self.policy.prefill([episode], gamma=self.gamma, state=self._state)
+        self._check_state(state, since=self._state.steps, what=[demo.source])
         self._live_count += 1
-        self._extend([PromptDemo(episode, f"live:{self._live_count}", live=True)])
+        self._state, self.demos, self.last_prefill_s = state, self.demos + [demo], time.perf_counter() - t0
         return self.describe()
 
     def clear(self) -> str:
         """Drop every demonstration (bags and live)."""
-        self.sources = []
-        self._rebuild([])
-        return self.describe()
+        return self.update(clear=True)
 
     def set_gamma(self, gamma: float) -> str:
         """Change beta-scaling; the prompt is prefilled again with it."""
-        self.gamma = float(gamma)
-        self._rebuild(list(self.demos))
-        return self.describe()
+        return self.update(gamma=gamma)
 
     # ------------------------------------------------------------------ internals
     def _check_size(self, ep: Episode, where: str) -> None:
@@ -140,36 +187,36 @@ class PromptManager:
             raise ValueError(f"{where}: images are {ep.image_size[0]}x{ep.image_size[1]}, the policy "
                              f"needs {self.image_size[0]}x{self.image_size[1]}")
 
+    def _check_values(self, ep: Episode, where: str) -> None:
+        """Every proprio value must survive the policy's normalisation in its dtype (a 1e38 joint in a
+        prompt bag used to poison the prompt state for good)."""
+        problem = proprio_problem(self.policy, ep.proprio)
+        if problem:
+            raise ValueError(f"{where}: {problem}")
+
+    def _check_state(self, state, since: int, what: list[str]) -> None:
+        problem = state_problem(state, since=since)
+        if problem:
+            raise ValueError(f"prompt of {what}: {problem} after prefill (a value in these demos overflows "
+                             f"inside the model); the prompt is unchanged")
+
     def _read(self, sources: list[str]) -> list[PromptDemo]:
         if not sources:
             return []
         out = []
         for source in sources:  # in the order given; the bags of one directory or glob sorted by path
             eps = read_episodes(source, image_size=self.image_size)
-            out += [PromptDemo(e, str(p), live=False) for e, p in zip(eps, eps.paths)]
+            for e, p in zip(eps, eps.paths):
+                self._check_values(e, str(p))
+                out.append(PromptDemo(e, str(p), live=False))
         return out
 
-    def _prefill(self, demos: list[PromptDemo]):
-        t0 = time.perf_counter()
+    def _prefill(self, demos: list[PromptDemo], gamma: float | None = None, language=_KEEP):
+        gamma = self.gamma if gamma is None else gamma
+        language = self.language if language is _KEEP else language
         if demos:
-            state = self.policy.prefill([d.episode for d in demos], gamma=self.gamma, language=self.language)
-        else:  # no prompt (yet, or cleared; or an MTL policy): the state before any demonstration
-            state = self.policy.initial_state(self.language)
-        self.last_prefill_s = time.perf_counter() - t0
-        return state
-
-    def _rebuild(self, demos: list[PromptDemo]) -> None:
-        self._state = self._prefill(demos)
-        self.demos = demos
-
-    def _extend(self, demos: list[PromptDemo]) -> None:
-        if not demos:
-            return
-        t0 = time.perf_counter()
-        # prefill continuing from the kept state == prefill of the whole prompt (the model is causal)
-        self._state = self.policy.prefill([d.episode for d in demos], gamma=self.gamma, state=self._state)
-        self.last_prefill_s = time.perf_counter() - t0
-        self.demos = self.demos + demos
+            return self.policy.prefill([d.episode for d in demos], gamma=gamma, language=language)
+        return self.policy.initial_state(language)  # no prompt (yet, cleared, or MTL): before any demo
 
 
 def instruction_from_bags(sources: list[str]) -> str:
@@ -197,3 +244,46 @@ def instruction_embedding(instruction: str, sources: list[str]):
                          "prompt bags carry no demo_info instruction)")
     return embed([text])[0], text
 
+
+
+def warm_up(policy) -> str:
+    """Pay every first-call cost of ``policy`` now, before a node reports ready; returns what was done.
+
+    A fresh process's first prefill used to take ~9x a warm one (the fused Longhorn kernels compile or load
+    from numba's cache, the CNN's and scan's kernels are set up on first use), and its first step
+    likewise: a prompt set at run time, or the first observation, paid it. This runs, on blank inputs
+    (nothing is kept): the fused kernels' :func:`~robossm_ros.models.longhorn_fused.warm_up` if that
+    module is there, one prefill longer than an encoder chunk (prompted policies), and
+    ``policy.warm_up_step()`` (which also compiles a ``compile_step`` control step).
+    """
+    import numpy as np
+
+    from robossm_ros.data.episode import EpisodeInfo, PROPRIO_DIM
+    from robossm_ros.models.policy import PREFILL_ENCODE_CHUNK
+
+    done = []
+    t0 = time.perf_counter()
+    try:
+        from robossm_ros.models import longhorn_fused
+    except ImportError:  # not in this version, or numba missing
+        longhorn_fused = None
+    fused_warm = getattr(longhorn_fused, "warm_up", None)
+    if fused_warm is not None:
+        try:
+            if fused_warm():
+                done.append("fused Longhorn kernels")
+        except Exception as exc:  # noqa: BLE001 - a warm-up must never stop the node; the scan falls back
+            done.append(f"fused Longhorn kernels failed to warm up ({type(exc).__name__}: {exc})")
+    language = (np.zeros(policy.config.encoder.language_dim, dtype=np.float32)
+                if policy.config.use_language else None)
+    if policy.config.use_prompts:
+        S = policy.config.encoder.image_size
+        T = PREFILL_ENCODE_CHUNK + 65  # a full encoder chunk, then a partial one; full and partial scan blocks
+        blank = np.zeros((T, S, S, 3), dtype=np.uint8)
+        ep = Episode(blank, blank, np.zeros((T, 7)), np.zeros((T, PROPRIO_DIM - 7)), np.zeros((T, 7)),
+                     np.arange(T, dtype=np.int64), EpisodeInfo())
+        policy.prefill([ep], language=language)
+        done.append(f"a {T}-step prefill")
+    policy.warm_up_step()
+    done.append("3 control steps")
+    return f"warmed up in {time.perf_counter() - t0:.2f} s: " + ", ".join(done)

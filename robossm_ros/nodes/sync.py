@@ -7,13 +7,18 @@ Keeping this logic free of rclpy lets the tests drive it with plain numbers.
 Two policies, one class:
 
 - real time: the latest sample of each input; all must be younger than ``max_age_ns`` (no action
-  from stale data), and the observation (stamped with the *oldest* of its parts: an observation is
-  as old as its oldest input) must be newer than the last one answered, so a slow camera never makes
-  the recurrent policy step twice on the same frame.
+  from stale data) and stamped at most ``max_future_ns`` ahead of now (a sample stamped 0.45 s ahead
+  used to be answered and, as the watermark, silently block the next 8 valid observations), and the
+  observation (stamped with the *oldest* of its parts: an observation is as old as its oldest input)
+  must be newer than the last one answered, so a slow camera never makes the recurrent policy step
+  twice on the same frame.
 - lockstep: the three inputs must carry the *same* stamp (the sim bridge stamps one simulator step
   with one stamp); each stamp is answered exactly once, and a re-sent observation that was already
   answered is reported as a ``repeat`` so the node re-sends its cached action instead of stepping the
   policy again. Age is not checked: in lockstep the simulator, not the wall clock, is the time base.
+  A sample older than the last answered observation can never be answered: :meth:`ObservationSync.put`
+  returns why it was dropped, so the node can say so (log and diagnostics) instead of dropping it
+  silently.
 """
 from __future__ import annotations
 
@@ -25,6 +30,10 @@ import numpy as np
 
 INPUTS = ("agentview", "wrist", "joint_states")
 NS_PER_S = 1_000_000_000
+MAX_FUTURE_NS = 20_000_000
+"""Real time: how far ahead of the node's clock a stamp may be (clock jitter between two processes on one
+host is far below this; more means unsynchronised clocks). Kept below one 20 Hz period so that an
+accepted early stamp can never hold back the next observation."""
 
 
 @dataclass
@@ -49,13 +58,18 @@ class ObservationSync:
         lockstep: pair by identical stamps and answer each stamp once.
         inputs: input names (default: the two cameras and joint_states).
         history: samples kept per input in lockstep (a few: the bridge has one observation in flight).
+        max_future_ns: real time: a sample stamped further ahead of now is not answered ("stale").
     """
 
     def __init__(self, max_age_ns: int, lockstep: bool = False, inputs: tuple[str, ...] = INPUTS,
-                 history: int = 8):
+                 history: int = 8, max_future_ns: int = MAX_FUTURE_NS):
         if max_age_ns <= 0:
             raise ValueError(f"max_age_ns must be > 0, got {max_age_ns}")
+        if max_future_ns < 0:
+            raise ValueError(f"max_future_ns must be >= 0, got {max_future_ns}")
         self.max_age_ns = int(max_age_ns)
+        self.max_future_ns = int(max_future_ns)
+        self.dropped_old = 0  # lockstep: samples older than the last answered observation
         self.lockstep = lockstep
         self.inputs = tuple(inputs)
         self.history = history
@@ -69,8 +83,13 @@ class ObservationSync:
         self._by_stamp: dict[str, OrderedDict[int, Any]] = {n: OrderedDict() for n in self.inputs}
         self._repeat: set[str] = set()  # inputs re-sent with the answered stamp (lockstep)
 
-    def put(self, name: str, stamp_ns: int, value: Any) -> None:
-        """Store one converted sample of input ``name`` with its header stamp."""
+    def put(self, name: str, stamp_ns: int, value: Any) -> str | None:
+        """Store one converted sample of input ``name`` with its header stamp.
+
+        Returns:
+            None, or (lockstep) why the sample was dropped: it is older than the last answered
+            observation, so it can never be answered.
+        """
         if name not in self.inputs:
             raise KeyError(f"unknown observation input {name!r}; expected one of {self.inputs}")
         stamp_ns = int(stamp_ns)
@@ -84,6 +103,12 @@ class ObservationSync:
                 buf[stamp_ns] = value
                 while len(buf) > self.history:
                     buf.popitem(last=False)
+            else:
+                self.dropped_old += 1
+                return (f"{name} stamped {stamp_ns / NS_PER_S:.3f} s is older than the last answered observation "
+                        f"({self.watermark_ns / NS_PER_S:.3f} s): dropped (a late message of an earlier step or "
+                        f"episode, or a clock that went back)")
+        return None
 
     def take(self, now_ns: int) -> TakeResult:
         """Return the observation to answer now, or why there is none (see :class:`TakeResult`)."""
@@ -99,8 +124,9 @@ class ObservationSync:
             age = now_ns - self._latest[n][0]
             if age > self.max_age_ns:
                 stale.append(f"{n} is {age / NS_PER_S:.2f} s old")
-            elif age < -self.max_age_ns:
-                stale.append(f"{n} is stamped {-age / NS_PER_S:.2f} s in the future (clock mismatch?)")
+            elif age < -self.max_future_ns:
+                stale.append(f"{n} is stamped {-age / NS_PER_S:.3f} s in the future (more than "
+                             f"{self.max_future_ns / NS_PER_S:.3f} s: clock mismatch?)")
         if stale:
             return TakeResult("stale", detail="; ".join(stale) + f" (bound {self.max_age_ns / NS_PER_S:.2f} s)")
         stamp = min(self._latest[n][0] for n in self.inputs)

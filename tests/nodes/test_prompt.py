@@ -95,3 +95,76 @@ def test_language_checkpoints_w_lang_and_mtl(prompt_bags, tmp_path):
     with pytest.raises(ValueError, match="MTL policy"):
         pm.add_live(ep)
     assert np.all(np.isfinite(_act(mtl, pm.fresh_state(), ep)))
+
+
+def test_a_multi_parameter_change_is_atomic(prompt_bags, tmp_path):
+    """gamma=0.5 together with a bad prompt_bags used to be reported failed while the prompt had been
+    rebuilt with gamma 0.5: now nothing changes unless everything succeeds."""
+    bag_a, bag_b = map(str, prompt_bags)
+    policy = load_policy(make_tiny_checkpoint(tmp_path / "ck"))
+    ep = read_episode(bag_a)
+    pm = PromptManager(policy, image_size=(32, 32))
+    pm.set_sources([bag_a])
+    before = _act(policy, pm.fresh_state(), ep)
+    with pytest.raises(BagError, match="missing"):
+        pm.update(sources=[bag_a, str(tmp_path / "missing")], gamma=0.5)
+    assert pm.gamma == 1.0 and pm.sources == [bag_a] and pm.n_demos == 1
+    np.testing.assert_array_equal(before, _act(policy, pm.fresh_state(), ep))
+    assert "2 demos" in pm.update(sources=[bag_a, bag_b], gamma=0.5)  # both at once: one prefill
+    ref = PromptManager(policy, gamma=0.5, image_size=(32, 32))
+    ref.set_sources([bag_a, bag_b])
+    np.testing.assert_allclose(_act(policy, pm.fresh_state(), ep), _act(policy, ref.fresh_state(), ep),
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_a_prompt_bag_with_a_huge_joint_is_refused_naming_it(prompt_bags, tmp_path):
+    """A finite 1e38 joint in a prompt bag overflowed float32 after normalisation and poisoned the prompt
+    state for good; now the bag is refused, named, and the prompt stays usable."""
+    from robossm_ros.data.bagio import write_episode
+
+    bag_a = str(prompt_bags[0])
+    policy = load_policy(make_tiny_checkpoint(tmp_path / "ck"))
+    policy.set_normalization({"proprio": {"mean": [0.0] * 9, "std": [0.2] * 7 + [0.01] * 2},
+                              "actions": {"mean": [0.0] * 7, "std": [1.0] * 7}})
+    ep = read_episode(bag_a)
+    pm = PromptManager(policy, image_size=(32, 32))
+    pm.set_sources([bag_a])
+    huge = read_episode(bag_a)
+    huge.gripper[4, 1] = 1e38
+    # the bag writer may refuse such a value itself; the policy's own check must hold regardless
+    try:
+        bad = str(write_episode(tmp_path / "huge_bag", huge))
+    except ValueError:
+        bad = None
+    if bad is not None:
+        with pytest.raises(ValueError, match="huge_bag") as exc:
+            pm.set_sources([bag_a, bad])
+        assert "gripper[1]" in str(exc.value)
+    with pytest.raises(ValueError, match="live recording: step 4: gripper\\[1\\] = 1e\\+38 is not finite in float32"):
+        pm.add_live(huge)
+    assert pm.n_demos == 1
+    assert np.all(np.isfinite(_act(policy, pm.fresh_state(), ep)))
+
+
+def test_warm_up_runs_the_fused_kernels_a_prefill_and_steps(monkeypatch, tmp_path):
+    import sys
+    import types
+
+    from robossm_ros.nodes.prompt import warm_up
+
+    calls = []
+    fake = types.ModuleType("robossm_ros.models.longhorn_fused")
+    fake.warm_up = lambda: calls.append("fused") or True
+    monkeypatch.setitem(sys.modules, "robossm_ros.models.longhorn_fused", fake)
+    import robossm_ros.models
+
+    monkeypatch.setattr(robossm_ros.models, "longhorn_fused", fake, raising=False)
+    policy = load_policy(make_tiny_checkpoint(tmp_path / "ck"))
+    monkeypatch.setattr(policy, "warm_up_step", lambda *a, **k: calls.append("steps") or 0.0)
+    real_prefill = policy.prefill
+    monkeypatch.setattr(policy, "prefill", lambda eps, **k: calls.append(len(eps[0])) or real_prefill(eps, **k))
+    msg = warm_up(policy)
+    assert calls[0] == "fused" and calls[-1] == "steps" and calls[1] > 512, calls
+    assert "fused Longhorn kernels" in msg and "prefill" in msg
+    fake.warm_up = lambda: (_ for _ in ()).throw(RuntimeError("no compiler"))
+    assert "failed to warm up (RuntimeError: no compiler)" in warm_up(policy)  # never stops the node

@@ -46,6 +46,35 @@ def test_realtime_future_stamp_is_reported():
     assert r.kind == "stale" and "in the future" in r.detail
 
 
+def test_realtime_one_early_stamp_never_blocks_the_valid_ones():
+    """One observation stamped 0.45 s ahead (within max_age) used to be answered and, as the watermark,
+    silently hold back the next 8 valid observations at 20 Hz."""
+    sync = ObservationSync(max_age_ns=S // 2)
+    now = 100 * S
+    _put_all(sync, now + 45 * S // 100)
+    r = sync.take(now)
+    assert r.kind == "stale" and "0.450 s in the future" in r.detail
+    answered = 0
+    for k in range(1, 9):  # the next 8 valid observations, 50 ms apart
+        t = now + k * S // 20
+        _put_all(sync, t)
+        r = sync.take(t + 1000)
+        answered += r.kind == "new"
+    assert answered == 8
+    _put_all(sync, 200 * S + 10 * 10**6)  # 10 ms early: within the tolerance, answered
+    assert sync.take(200 * S).kind == "new"
+
+
+def test_lockstep_says_why_an_old_sample_is_dropped():
+    sync = ObservationSync(max_age_ns=S, lockstep=True)
+    _put_all(sync, 500)
+    assert sync.take(0).kind == "new"
+    assert sync.put("agentview", 400, "late").startswith("agentview stamped")
+    assert "older than the last answered" in sync.put("wrist", 400, "late")
+    assert sync.put("joint_states", 500, "re-sent") is None  # a repeat is not a drop
+    assert sync.dropped_old == 2
+
+
 def test_lockstep_pairs_identical_stamps_once_and_repeats():
     sync = ObservationSync(max_age_ns=S, lockstep=True)
     sync.put("agentview", 100, "a100")

@@ -1,0 +1,39 @@
+"""policy_node's parameter checks (pure, no ROS): values, prompt_bags forms, and reasons that name things."""
+import pytest
+
+from robossm_ros.nodes.params import bag_list, request_problem, validate_parameter
+
+DECLARED = {"gamma": ("DOUBLE", False), "mode": ("STRING", True), "prompt_bags": (None, False),
+            "record_max_steps": ("INTEGER", False), "control_rate_hz": ("DOUBLE", False)}
+
+
+def test_bag_list_accepts_every_way_to_write_an_empty_or_single_list():
+    assert bag_list(None) == [] and bag_list([]) == [] and bag_list(b"") == [] and bag_list(()) == []
+    assert bag_list("a/bag") == ["a/bag"] and bag_list(["a", "b"]) == ["a", "b"] and bag_list([""]) == []
+    with pytest.raises(ValueError, match="prompt_bags must be a list of strings"):
+        bag_list([1, 2])
+    with pytest.raises(ValueError, match="prompt_bags must be a list of strings"):
+        bag_list(3.5)
+
+
+def test_values_out_of_a_sane_range_are_refused():
+    assert "control_rate_hz must be in [1, 1000] Hz, got 0.001" in validate_parameter("control_rate_hz", 0.001)
+    assert validate_parameter("control_rate_hz", 20.0) is None
+    assert "diagnostics_period_s" in validate_parameter("diagnostics_period_s", 0.0)
+    assert "record_max_steps" in validate_parameter("record_max_steps", True)
+    assert validate_parameter("prompt_bags", []) is None and "list of strings" in validate_parameter("prompt_bags", [1])
+
+
+def test_request_reasons_name_the_parameter_and_what_it_expects():
+    # rclpy's own: "Wrong parameter type, expected '3' got '4'"
+    r = request_problem([("gamma", "STRING", "half")], DECLARED)
+    assert r == "gamma must be a double (a number with a decimal point, e.g. 0.5), got a string 'half'"
+    assert "(write 1.0, not 1)" in request_problem([("gamma", "INTEGER", 1)], DECLARED)
+    # rclpy's own: "Invalid access to undeclared parameter(s): []"
+    r = request_problem([("gama", "DOUBLE", 0.5)], DECLARED)
+    assert r.startswith("policy_node has no parameter(s) ['gama']; it has: ['control_rate_hz', 'gamma'")
+    assert "mode is read-only" in request_problem([("mode", "STRING", "lockstep")], DECLARED)
+    assert request_problem([("prompt_bags", "BYTE_ARRAY", [])], DECLARED) is None  # `[]` untyped: fine
+    r = request_problem([("control_rate_hz", "DOUBLE", 0.001), ("gamma", "DOUBLE", 2.0)], DECLARED)
+    assert "control_rate_hz must be in" in r and "gamma (beta-scaling) must be in (0, 1], got 2.0" in r
+    assert request_problem([("gamma", "DOUBLE", 0.5), ("record_max_steps", "INTEGER", 10)], DECLARED) is None
