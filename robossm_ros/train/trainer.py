@@ -242,6 +242,19 @@ class Trainer:
             metrics["global_loss"] = float(total)
         return loss, metrics
 
+    def train_step(self, ks: list[int], lr: float) -> dict:
+        """One optimiser step on the global batch of training samples ``ks`` at learning rate ``lr``."""
+        for g in self.opt.param_groups:
+            g["lr"] = lr
+        loss, step_metrics = self._loss_on(ks, self.train_set)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.grad_clip > 0:  # after DDP's all-reduce: every rank clips the same global gradient
+            step_metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(
+                trainable_parameters(self.policy), self.cfg.grad_clip))
+        self.opt.step()
+        return step_metrics
+
     @torch.no_grad()
     def validate(self) -> float:
         if self.val_set is None:
@@ -270,15 +283,7 @@ class Trainer:
             t0, losses = time.perf_counter(), []
             for ks in self._global_batches():
                 lr = cosine_lr(self.step, self.total_steps, cfg.lr, cfg.lr_min)
-                for g in self.opt.param_groups:
-                    g["lr"] = lr
-                loss, step_metrics = self._loss_on(list(ks), self.train_set)
-                self.opt.zero_grad(set_to_none=True)
-                loss.backward()
-                if cfg.grad_clip > 0:  # after DDP's all-reduce: every rank clips the same global gradient
-                    step_metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(
-                        trainable_parameters(self.policy), cfg.grad_clip))
-                self.opt.step()
+                step_metrics = self.train_step(list(ks), lr)
                 self.step += 1
                 losses.append(step_metrics["global_loss"])
                 bar.update(1)
