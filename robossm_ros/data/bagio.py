@@ -654,18 +654,30 @@ def find_bags(sources: str | Path | Iterable[str | Path]) -> list[Path]:
     return sorted(dict.fromkeys(found))
 
 
-def _walk(path: Path) -> Iterator[Path]:
+def _walk(path: Path, seen: set[tuple[int, int]] | None = None) -> Iterator[Path]:
+    """The bags under ``path``. Symbolic links are followed, but every directory is entered once
+    (``seen`` holds (device, inode) of the directories visited): a link back up the tree (a symlink
+    loop) used to recurse for ever, hanging `bags inspect`, node start-up and prompt changes."""
     if not path.exists():
         raise BagError(f"{path}: does not exist")
     if not path.is_dir():
         yield path  # a file: read_episode says whether it is a bag
         return
+    seen = set() if seen is None else seen
+    try:
+        st = path.stat()
+    except OSError as exc:  # e.g. permission denied on a link target
+        raise BagError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    key = (st.st_dev, st.st_ino)
+    if key in seen:  # a loop, or a second link to a directory already searched
+        return
+    seen.add(key)
     if (path / "metadata.yaml").is_file() or any(path.glob("*.mcap")) or any(path.glob("*.db3")):
         yield path
         return
     for child in sorted(path.iterdir()):
         if child.is_dir() and not child.name.startswith("."):
-            yield from _walk(child)
+            yield from _walk(child, seen)
 
 
 def iter_episodes(sources: str | Path | Iterable[str | Path], skip_bad: bool = False,

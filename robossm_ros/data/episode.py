@@ -23,6 +23,10 @@ GRIPPER_DIM = 2
 PROPRIO_DIM = JOINT_DIM + GRIPPER_DIM
 ACTION_NAMES = ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
 CAMERAS = ("agentview", "wrist")
+MAX_ABS_VALUE = 1e6
+"""Largest joint position, gripper width or action magnitude an episode may hold. No joint angle, width or
+command in any unit comes near it; a larger (finite) value is corruption, and would overflow float32 once
+normalised (1e38 / std 0.01), poisoning a policy's recurrent state."""
 CONTROL_RATE_HZ = 20.0
 
 
@@ -72,7 +76,8 @@ class Episode:
         return int(self.agentview.shape[1]), int(self.agentview.shape[2])
 
     def validate(self, source: str = "episode") -> "Episode":
-        """Check shapes, dtypes and equal stream lengths.
+        """Check shapes, dtypes, equal stream lengths, and that joints, gripper and actions are finite
+        and at most MAX_ABS_VALUE in magnitude (a NaN / inf / 1e300 value names the field and step).
 
         Raises:
             ValueError: naming ``source`` and the offending field with expected vs. found.
@@ -103,9 +108,25 @@ class Episode:
                              f"{self.wrist.shape[1:]} image sizes differ")
         if T == 0:
             raise ValueError(f"{source}: episode has no steps")
+        self._validate_values(source)
         if self.object_poses is not None:
             self._validate_object_poses(source, T)
         return self
+
+    def _validate_values(self, source: str) -> None:
+        """Every joint, gripper and action value finite and at most MAX_ABS_VALUE in magnitude."""
+        labels = {"joint_pos": [f"joint {i}" for i in range(JOINT_DIM)],
+                  "gripper": [f"finger {i}" for i in range(GRIPPER_DIM)], "actions": list(ACTION_NAMES)}
+        for name, cols in labels.items():
+            a = getattr(self, name)
+            with np.errstate(invalid="ignore"):
+                bad = ~np.isfinite(a) | (np.abs(a) > MAX_ABS_VALUE)
+            if bad.any():
+                t, c = (int(v) for v in np.argwhere(bad)[0])
+                v = float(a[t, c])
+                want = "finite" if not np.isfinite(v) else f"at most {MAX_ABS_VALUE:g} in magnitude"
+                raise ValueError(f"{source}: field {name!r} must be {want}, got {v!r} at step {t} ({cols[c]}); "
+                                 f"{int(bad.sum())} such value(s)")
 
     def _validate_object_poses(self, source: str, T: int) -> None:
         op = self.object_poses

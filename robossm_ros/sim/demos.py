@@ -62,6 +62,43 @@ def existing_demos(out: str | Path, suite: str, task: str) -> set[int]:
 
 
 FAILURES_FILE = ".expert_failures.json"  # hidden: bag readers skip it
+STALE_TMP_S = 60.0
+"""A hidden temporary of ``write_episode`` (``.demo_007.tmp-*``) or of ``save_failures`` untouched for this
+long belongs to a run that was killed (a bag is written in seconds)."""
+
+
+def clean_stale_temporaries(out: str | Path, suite: str, tasks: list[str],
+                            older_than_s: float = STALE_TMP_S) -> list[Path]:
+    """Remove what killed runs left in the tasks' directories: ``.demo_*.tmp-*`` directories and
+    ``.expert_failures.json.tmp-*`` files last modified more than ``older_than_s`` ago (a concurrent
+    run's fresh temporaries are left alone). Returns the removed paths."""
+    import shutil
+    import time
+
+    removed = []
+    now = time.time()
+    for task in tasks:
+        d = Path(out) / suite / task
+        if not d.is_dir():
+            continue
+        for p in d.iterdir():
+            if not (p.name.startswith(".demo_") and ".tmp-" in p.name) and \
+                    not p.name.startswith(f"{FAILURES_FILE}.tmp-"):
+                continue
+            tree = p.is_dir() and not p.is_symlink()
+            try:
+                newest = max([p.lstat().st_mtime] + ([q.lstat().st_mtime for q in p.rglob("*")] if tree else []))
+            except OSError:
+                continue
+            if now - newest < older_than_s:
+                continue
+            if tree:
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+            if not p.exists():
+                removed.append(p)
+    return removed
 
 
 def load_failures(out: str | Path, suite: str, task: str, seed: int) -> set[int]:
@@ -363,7 +400,13 @@ def generate(cfg: GenerateConfig, writer: Callable | None = None, progress: bool
 
     Returns:
         one :class:`TaskStats` per task, in ``cfg.tasks`` order.
+
+    A run starts by removing the temporaries a killed run left behind (:func:`clean_stale_temporaries`).
     """
+    stale = clean_stale_temporaries(cfg.out, cfg.suite, list(cfg.tasks))
+    if stale:  # a killed run's half-written bags: never read (hidden), but nothing else removes them
+        print(f"[demos] removed {len(stale)} stale temporary file(s) of an interrupted run, e.g. {stale[0]}",
+              flush=True)
     stats = {t: TaskStats(t) for t in cfg.tasks}
     state = {}
     for t in cfg.tasks:

@@ -420,6 +420,41 @@ def test_unequal_stream_lengths(tmp_path, episode):
     assert "'joint_states': 29" in str(err) and "'action': 30" in str(err)
 
 
+@pytest.mark.parametrize("field,row,col,value,want", [
+    ("joint_pos", 3, 2, float("nan"), "must be finite, got nan at step 3 (joint 2)"),
+    ("joint_pos", 0, 6, 1e38, "must be at most 1e+06 in magnitude, got 1e+38 at step 0 (joint 6)"),
+    ("gripper", 5, 1, -1e300, "must be at most 1e+06 in magnitude, got -1e+300 at step 5 (finger 1)"),
+    ("actions", 7, 6, float("inf"), "must be finite, got inf at step 7 (gripper)"),
+])
+def test_nan_inf_and_huge_values_name_the_bag_field_and_step(tmp_path, field, row, col, value, want):
+    """`bags inspect --check`, training and prompts read bags through read_episode: a NaN, inf or finite
+    but huge joint / action used to pass (issue 12)."""
+    ep = random_episode(steps=10, size=16)
+    getattr(ep, field)[row, col] = value
+    with pytest.raises(ValueError, match=f"field '{field}' {want}".replace("(", r"\(").replace(")", r"\)")
+                       .replace("+", r"\+")):
+        write_episode(tmp_path / "refused", ep)  # never written by us ...
+    assert not (tmp_path / "refused").exists()
+    b = write_raw_bag(tmp_path / "bad", demo_streams(ep))  # ... but a foreign recorder may
+    _expect(b, f"field '{field}' {want}")
+
+
+def test_a_symlink_loop_is_searched_once(tmp_path, bag):
+    """A directory linking back up the tree used to make find_bags recurse for ever (issue 12)."""
+    root = tmp_path / "root"
+    (root / "task").mkdir(parents=True)
+    shutil.copytree(bag, root / "task" / "demo_000")
+    (root / "task" / "loop").symlink_to(root)  # task/loop -> root -> task -> loop -> ...
+    (root / "self").symlink_to(root / "self")  # a link to itself (ELOOP)
+    (root / "again").symlink_to(root / "task" / "demo_000")  # a second link to a bag already found
+    assert find_bags(root) == [root / "again"] or find_bags(root) == [root / "task" / "demo_000"]
+    assert len(find_bags([root / "task"])) == 1
+    with pytest.raises(BagError, match="no rosbag2 bags found"):
+        (tmp_path / "only_loop").mkdir()
+        (tmp_path / "only_loop" / "l").symlink_to(tmp_path / "only_loop")
+        find_bags(tmp_path / "only_loop")
+
+
 def test_non_bag_paths(tmp_path, bag):
     d = tmp_path / "plain"
     d.mkdir()

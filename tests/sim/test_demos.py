@@ -84,6 +84,31 @@ def test_generate_skips_failed_inits_and_resumes(tmp_path, monkeypatch):
     assert demos.existing_demos(tmp_path, "libero_object", TASK) == {0, 3, 4, 5}
 
 
+def test_a_run_removes_what_a_killed_run_left_behind(tmp_path, monkeypatch, capsys):
+    """A killed `demos generate` left hidden .demo_*.tmp-* directories that no run removed (issue 12)."""
+    import os
+    import time
+
+    run, _ = _fake_attempt(fail=set())
+    monkeypatch.setattr(demos, "run_attempt", run)
+    d = tmp_path / "libero_object" / TASK
+    stale = d / ".demo_004.tmp-k1ll3d"
+    (stale / "demo_004").mkdir(parents=True)
+    (stale / "demo_004" / "demo_004_0.mcap").write_bytes(b"half a bag")
+    stale_failures = d / ".expert_failures.json.tmp-12345"
+    stale_failures.write_text("{")
+    old = time.time() - 3600
+    for p in (stale / "demo_004" / "demo_004_0.mcap", stale / "demo_004", stale, stale_failures):
+        os.utime(p, (old, old))
+    fresh = d / ".demo_005.tmp-running"  # a concurrent run's bag being written now: kept
+    fresh.mkdir()
+    cfg = GenerateConfig(suite="libero_object", out=tmp_path, tasks=[TASK], per_task=1)
+    demos.generate(cfg, writer=_fake_writer, progress=False)
+    assert not stale.exists() and not stale_failures.exists() and fresh.exists()
+    assert "removed 2 stale temporary file(s)" in capsys.readouterr().out
+    assert demos.existing_demos(tmp_path, "libero_object", TASK) == {0}
+
+
 def test_generate_stops_when_init_states_run_out(tmp_path, monkeypatch):
     run, calls = _fake_attempt(fail={(TASK, i) for i in range(50)})
     monkeypatch.setattr(demos, "run_attempt", run)
