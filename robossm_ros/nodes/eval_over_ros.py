@@ -18,7 +18,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,8 +47,9 @@ class OverRosConfig:
     is never tested on the very scene its prompt shows."""
     max_steps: int = 0
     """Episode limit; 0 = the suite's."""
-    image_size: int = 64
-    """Camera resolution of the bridge (must match the checkpoint)."""
+    image_size: int = 0
+    """Camera resolution of the bridge; 0 = the checkpoint's (``encoder.image_size``). Another value than
+    the checkpoint's is an error (every frame would be dropped as malformed)."""
     mode: str = "lockstep"
     """lockstep (deterministic, equals in-process) or realtime (20 Hz, a missing action holds still)."""
     gamma: float = 1.0
@@ -65,6 +66,9 @@ class OverRosConfig:
     """Wall-clock limit per episode; 0 = 3 s per step + 60 s."""
     video_dir: str | None = None
     """Write one GIF of the agentview camera per episode here."""
+    episodes_jsonl: str | None = None
+    """Append each episode's record here as one JSON line the moment it finishes, so a run killed in
+    episode k keeps episodes 1..k-1; default ``<log_dir>/episodes.jsonl``."""
     log_dir: str | None = None
     """Node logs (default: a temporary directory, printed)."""
 
@@ -80,6 +84,23 @@ class OverRosConfig:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         if not self.prompt_bags:
             raise ValueError("prompt_bags must name at least one bag, directory or glob")
+        if self.image_size < 0:
+            raise ValueError(f"image_size must be > 0 (or 0: the checkpoint's), got {self.image_size}")
+
+
+def resolve_image_size(cfg: OverRosConfig) -> int:
+    """The camera resolution to render: the checkpoint's encoder.image_size.
+
+    Raises:
+        CheckpointError: the checkpoint cannot be read; ValueError: ``cfg.image_size`` is set and differs.
+    """
+    from robossm_ros.models.checkpoint import read_checkpoint_info, resolve_checkpoint
+
+    size = int(read_checkpoint_info(cfg.checkpoint)["config"]["encoder"]["image_size"])
+    if cfg.image_size and cfg.image_size != size:
+        raise ValueError(f"--image-size {cfg.image_size}, but {resolve_checkpoint(cfg.checkpoint)} takes "
+                         f"{size}x{size} images (leave --image-size out to use the checkpoint's)")
+    return size
 
 
 def resolve_prompt(cfg: OverRosConfig) -> list[str]:
@@ -139,17 +160,22 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
 
     from robossm_ros.eval.runner import language_of
 
+    from robossm_ros.jsonl import append_jsonl
+
+    image_size = resolve_image_size(cfg)
+    cfg = replace(cfg, image_size=image_size)  # the record shows the size actually rendered
     bags = resolve_prompt(cfg)
     task = resolve_task(cfg)
     inits = resolve_init_states(cfg, bags)
     with Launcher(install=cfg.install, log_dir=cfg.log_dir) as launch:
-        progress(f"domain {launch.domain_id}, node logs in {launch.log_dir}")
+        episodes_path = Path(cfg.episodes_jsonl) if cfg.episodes_jsonl else launch.log_dir / "episodes.jsonl"
+        progress(f"domain {launch.domain_id}, node logs in {launch.log_dir}; episodes appended to {episodes_path}")
         policy = launch.start("policy_node", params={
             "checkpoint": str(resolve_checkpoint(cfg.checkpoint).resolve()), "prompt_bags": bags,
             "mode": "lockstep" if cfg.mode == "lockstep" else "realtime", "gamma": float(cfg.gamma),
             "device": cfg.device, "instruction": language_of(cfg.suite, task)})
         bridge = launch.start("sim_bridge_node", params={
-            "suite": cfg.suite, "task": task, "image_size": int(cfg.image_size), "seed": int(cfg.seed),
+            "suite": cfg.suite, "task": task, "image_size": image_size, "seed": int(cfg.seed),
             "max_steps": int(cfg.max_steps), "mode": cfg.mode, "autostart": False,
             "init_state": int(inits[0]), "policy_reset_service": "/policy_node/reset"})
         with Orchestrator(launch.domain_id, [policy, bridge], cfg.video_dir) as orch:
@@ -160,6 +186,9 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
             for k, init in enumerate(inits):
                 out = orch.run_episode(k, init, cfg.episode_timeout_s or _default_timeout(cfg))
                 outcomes.append(out)
+                # at once, as the in-process evaluation does: a run killed later keeps this episode
+                append_jsonl(episodes_path, {"how": "ros", "task": task, "checkpoint": cfg.checkpoint,
+                                             "prompt": bags, "mode": cfg.mode, "gamma": cfg.gamma, **out})
                 progress(f"episode {k + 1}/{cfg.episodes} init {init}: success={out['success']} "
                          f"steps={out['steps']} ({out['wall_s']:.1f} s)")
     return _record(cfg, task, bags, outcomes, "ros")
@@ -195,6 +224,7 @@ def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
         state = policy.prefill([read_episode(b) for b in bags], gamma=cfg.gamma, language=language)  # node order
     else:  # MTL: the node ignores prompt bags
         state = policy.initial_state(language)
+    cfg = replace(cfg, image_size=resolve_image_size(cfg))
     env = LiberoEnv(cfg.suite, task, image_size=cfg.image_size, cameras=True, seed=cfg.seed,
                     max_steps=cfg.max_steps or None)
     outcomes = []
@@ -270,7 +300,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init-state", type=int, default=-1,
                    help="first LIBERO init state (default: the first no prompt bag came from)")
     p.add_argument("--max-steps", type=int, default=0, help="episode limit (0: the suite's)")
-    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--image-size", type=int, default=0,
+                   help="camera resolution (default: the checkpoint's; another value is an error)")
     p.add_argument("--mode", choices=MODES, default="lockstep")
     p.add_argument("--gamma", type=float, default=1.0)
     p.add_argument("--device", default="cpu")
@@ -279,6 +310,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video-dir", default=None, help="write a GIF of the agentview camera per episode here")
     p.add_argument("--log-dir", default=None, help="directory for the node logs")
     p.add_argument("--out", default=None, help="also write the results JSON to this file")
+    p.add_argument("--episodes-jsonl", default=None, metavar="PATH",
+                   help="append each finished episode here as one JSON line (default: OUT with suffix "
+                        ".episodes.jsonl when --out is given, else LOG_DIR/episodes.jsonl)")
     p.add_argument("--compare-in-process", action="store_true",
                    help="also run the in-process evaluation and fail unless every episode matches")
 
@@ -289,7 +323,8 @@ def config_from_args(args: argparse.Namespace) -> OverRosConfig:
         suite=args.suite, task=args.task, episodes=args.episodes, init_state=args.init_state,
         max_steps=args.max_steps, image_size=args.image_size, mode=args.mode, gamma=args.gamma,
         device=args.device, seed=args.seed, install=args.install, video_dir=args.video_dir,
-        log_dir=args.log_dir)
+        log_dir=args.log_dir, episodes_jsonl=args.episodes_jsonl or (
+            str(Path(args.out).with_suffix(".episodes.jsonl")) if args.out else None))
 
 
 def run_from_args(args: argparse.Namespace) -> int:
@@ -297,6 +332,14 @@ def run_from_args(args: argparse.Namespace) -> int:
     def progress(msg):
         print(msg, file=sys.stderr, flush=True)
 
+    import signal
+    import threading
+
+    def on_sigterm(signum, frame):  # stop like Ctrl-C: the launcher then stops both nodes cleanly
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_sigterm)
     try:
         cfg = config_from_args(args)
         result = run_over_ros(cfg, progress)
@@ -307,6 +350,10 @@ def run_from_args(args: argparse.Namespace) -> int:
     except (ValueError, RuntimeError, TimeoutError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("error: interrupted; the nodes were stopped, finished episodes are in the episodes JSONL "
+              "named above", file=sys.stderr)
+        return 130
     text = json.dumps(result, indent=2)
     print(text)
     wins = sum(bool(e["success"]) for e in result["episodes"])

@@ -9,7 +9,9 @@ Used by ``robossm eval --over-ros``, the benchmarks and the tests, on machines w
 - executables resolve through ament_index_python exactly as ``ros2 run robossm_ros <exe>`` does:
   ``get_package_prefix('robossm_ros')/lib/robossm_ros/<exe>`` on AMENT_PREFIX_PATH;
 - processes stop cleanly: SIGINT (rclpy shuts down), then SIGKILL after a grace period; Fast DDS
-  shared-memory files they leave in /dev/shm are removed when no live process still maps them.
+  shared-memory files they leave in /dev/shm are removed when no live process still maps them;
+- processes never outlive the one that started them (SIGKILL or SIGTERM included): see
+  :mod:`robossm_ros.workers`.
 """
 from __future__ import annotations
 
@@ -267,11 +269,20 @@ class NodeProcess:
 
     def __init__(self, cmd: list[str], env: dict[str, str], log_path: str | Path, name: str):
         self.cmd, self.name, self.log_path = list(cmd), name, Path(log_path)
+        import threading
+
+        from robossm_ros.workers import PARENT_PID_VAR, pdeathsig_preexec
+
         self._log = open(self.log_path, "ab")
+        # The node must not outlive this process (a SIGKILLed evaluation left both nodes running under
+        # PID 1): the kernel sends it SIGTERM when we die (tied to the forking thread, so only from the
+        # main thread), and spin_node watches $ROBOSSM_PARENT_PID as well.
+        env = {**env, PARENT_PID_VAR: str(os.getpid())}
+        preexec = pdeathsig_preexec() if threading.current_thread() is threading.main_thread() else None
         # Own session: a Ctrl-C meant for the parent does not reach the node twice, and stop() can
         # signal the whole group.
         self.proc = subprocess.Popen(self.cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
+                                     stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=preexec)
 
     @property
     def pid(self) -> int:

@@ -55,3 +55,49 @@ def test_resolves_installed_executables_like_ros2_run(ros_install):
         launcher.resolve_executable("nope", env)
     with pytest.raises(FileNotFoundError, match="not found on AMENT_PREFIX_PATH"):
         launcher.resolve_executable("policy_node", {"AMENT_PREFIX_PATH": "/nonexistent"})
+
+
+_PARENT = r'''
+import os, subprocess, sys, time
+from robossm_ros.nodes.launcher import NodeProcess
+how, log = sys.argv[1], sys.argv[2]
+if how == "pdeathsig":  # what the launcher does: the kernel signals the child when we die
+    p = NodeProcess([sys.executable, "-c", "import time; time.sleep(120)"], dict(os.environ), log, "sleeper")
+    pid = p.pid
+else:  # only the watcher spin_node starts from $ROBOSSM_PARENT_PID (no prctl)
+    code = ("import time\nfrom robossm_ros.workers import die_with_parent_from_env\n"
+            "assert die_with_parent_from_env(grace_s=1.0) is not None\ntime.sleep(120)\n")
+    pid = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "ROBOSSM_PARENT_PID": str(os.getpid())},
+                           start_new_session=True).pid
+print(pid, flush=True)
+time.sleep(120)
+'''
+
+
+@pytest.mark.parametrize("how", ["pdeathsig", "watcher"])
+def test_node_processes_die_with_a_killed_parent(how, tmp_path):
+    """`robossm eval --over-ros` killed by SIGKILL left both nodes running under PID 1 (issue 12)."""
+    import os
+    import signal
+    import time
+
+    parent = subprocess.Popen([sys.executable, "-c", _PARENT, how, str(tmp_path / "log")], stdout=subprocess.PIPE,
+                              text=True)
+    child = int(parent.stdout.readline())
+    time.sleep(0.5)
+    os.kill(child, 0)  # running
+    parent.kill()
+    parent.wait(10)
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline:
+        try:
+            os.kill(child, 0)
+            with open(f"/proc/{child}/stat") as f:  # a zombie waiting for init to reap it is gone too
+                if f.read().split(")")[-1].split()[0] == "Z":
+                    break
+        except (ProcessLookupError, FileNotFoundError):
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail(f"child {child} outlived its SIGKILLed parent ({how})")
