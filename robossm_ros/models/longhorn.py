@@ -8,22 +8,35 @@ The recurrence (Longhorn, Liu et al. 2024; per step, value x_t in R^d, key k_t a
     y_t     = s_t q_t + D * x_t
 
 The paper's equation for the input term omits x_t; the reference implementation multiplies by it, and so
-do we. :func:`longhorn_eps` and :func:`longhorn_terms` are the only places that write the discretisation and
-:func:`longhorn_update` the only place that applies it; the whole-sequence path (training, prompt prefill)
-and the O(1) control step both call them.
+do we. :func:`longhorn_eps` and :func:`longhorn_terms` are the only torch code that writes the discretisation
+and :func:`longhorn_update` the only torch code that applies it; the blockwise and chunked whole-sequence paths
+and the O(1) control step all call them. The fused scan (:mod:`robossm_ros.models.longhorn_fused`) restates
+the same update, in the same operation order, as numba kernels; tests/models/test_longhorn_fused.py holds it
+equal to a :func:`longhorn_update` loop (1e-10 in float64) and checks its gradients with gradcheck.
 
-Whole-sequence path. Two implementations, measured on the 2-core target CPU with ``robossm bench scan``
-(1 thread, d_inner 1024, d_state 16, shared machine):
+Whole-sequence path (training, prompt prefill; ``ScanOptions.scan``). Measured on the 2-core target CPU with
+``robossm bench scan --threads 2 --train-steps 576 --train-batch 4 --d-inner D --no-compile`` for D = 256 and
+512 (d_state 16, torch 2 threads, numba 2 threads; the host's background demo generation paused; medians of 3):
 
-    blocks of 32 unrolled steps, torch.compile'd   prefill T=6400: 0.09 s   train B=4 T=750 fwd+bwd: 0.33 s
-    the same blocks, eager                                         0.33 s                            1.31 s
-    chunked log-space scan, chunk 16 / 32                          1.9 / 1.7 s                       4.1 / 3.6 s
+                                             prefill B=1 T=6400      train B=4 T=576 fwd+bwd
+                                             d_inner 256 / 512       d_inner 256 / 512
+    fused numba kernels (default)            0.015 / 0.081 s         0.040 / 0.038 s
+    blocks of 32 unrolled steps, eager       0.17  / 0.28 s          0.44  / 0.50 s
+    chunked log-space scan, chunk 16         0.24  / 9.7 s           0.34  / 0.62 s
+    chunked log-space scan, chunk 32         0.21  / 0.40 s          0.29  / 0.62 s
 
-Compiling fuses a block's steps so the (d, m) state stays in cache; the log-space form makes ~11 passes over
-(T, d, m) tensors and is memory-bound here (it may win on a GPU), so the blockwise loop is the default and
-``scan="chunked"`` is kept as an option. Both checkpoint each block / chunk when gradients are needed, so the
-backward keeps one state per block, not one per step (peak 0.6 GB vs 2.1 GB for the chunked scan above).
-``torch.compile`` is optional: without it the same block function runs eagerly.
+(d 256 cannot cost more than d 512: the 0.040 s is noise from the shared host, where other jobs may have run;
+a direct timing of ``fused_scan`` from beta before the demo generation started gave 0.013 / 0.024 s. The d 512
+chunk-16 prefill is as measured, not explained.) The fused kernels keep each
+(group of value channels x m) state slab in registers / L1 and never write a (T, d, m) tensor; the blockwise
+loop makes several torch passes over a (B, d, m) state per step, and the log-space form ~11 passes over
+(T, d, m) tensors (memory-bound here; it may win on a GPU). The fused scan therefore is the default where numba
+imports (``default_scan``), with "blockwise" the fallback and reference and "chunked" an option; CPU
+float32/float64 only (other devices and dtypes take the blockwise path). All three keep one state per block /
+chunk for the backward, not one per step (peak resident memory in the runs above, d 512 training: fused 0.62,
+blockwise 0.67, chunked 1.0 GB). ``compile=True`` compiles the blockwise block with torch.compile (it does not apply to
+the fused scan); it was not timed in the runs above. numba compiles the fused kernels on first use (~12 s per
+process without a cache) and caches them on disk: call :func:`warm_up_fused` at start-up.
 """
 from __future__ import annotations
 
@@ -36,7 +49,10 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-SCANS = ("blockwise", "chunked")
+from robossm_ros.models.longhorn_fused import fused_available, fused_scan, unavailable_reason
+from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused  # noqa: F401 - re-exported
+
+SCANS = ("fused", "blockwise", "chunked")
 
 # A chunk whose most negative cumulative log-decay is below this is redone in float64: in float32
 # exp(-L) overflows past ~88 (PERF.md pitfall 1); 80 leaves headroom for the input term's magnitude.
@@ -150,19 +166,28 @@ def _compiled(fn):
     return _COMPILED[fn.__name__]
 
 
+def default_scan() -> str:
+    """The default whole-sequence implementation: 'fused' where numba imports, else 'blockwise'."""
+    return "fused" if fused_available() else "blockwise"
+
+
 @dataclass
 class ScanOptions:
     """How the whole-sequence path runs (runtime settings: they do not change the result)."""
 
-    scan: str = "blockwise"
-    """'blockwise' (loop over blocks of unrolled steps; fastest on the target CPU) or 'chunked'
-    (log-space closed form per chunk)."""
+    scan: str = field(default_factory=default_scan)
+    """'fused' (the numba kernels of :mod:`longhorn_fused`, forward and backward; the default where numba
+    imports), 'blockwise' (loop over blocks of unrolled torch steps; the default without numba, and the
+    reference) or 'chunked' (log-space closed form per chunk). 'fused' runs CPU float32/float64 tensors;
+    others (a GPU, another dtype) take the blockwise path."""
     block: int = 32
-    """Steps per block / chunk. 32 keeps a compiled block's code small and the checkpointed backward to
-    32 live states; the chunked scan is memory-bound, so it prefers 16."""
+    """Steps per block / chunk: the states the backward keeps are one per block (fused and blockwise).
+    32 keeps a compiled block's code small and the checkpointed backward to 32 live states; the chunked scan
+    is memory-bound, so it prefers 16."""
     compile: bool = False
-    """torch.compile the blockwise block (5-40 s on first use per shape). Off by default so tests and
-    short runs never wait for the compiler; falls back to eager with a warning if compilation fails."""
+    """torch.compile the blockwise block (5-40 s on first use per shape; no effect on 'fused' or 'chunked').
+    Off by default so tests and short runs never wait for the compiler; falls back to eager with a warning if
+    compilation fails."""
 
     compile_step: bool = False
     """torch.compile the one-step (control) update of the whole stack: measured 2.1 vs 3.2 ms per step at
@@ -172,8 +197,21 @@ class ScanOptions:
     def __post_init__(self):
         if self.scan not in SCANS:
             raise ValueError(f"ScanOptions.scan must be one of {SCANS}, got {self.scan!r}")
+        if self.scan == "fused" and not fused_available():
+            raise ValueError(f"ScanOptions.scan='fused' needs numba ({unavailable_reason()}); "
+                             "use 'blockwise' or install numba")
         if self.block < 1:
             raise ValueError(f"ScanOptions.block must be >= 1, got {self.block}")
+
+
+def _fused_applies(opts: ScanOptions, *tensors: torch.Tensor) -> bool:
+    """Whether the whole-sequence call takes the fused kernels: asked for, and CPU tensors of one dtype that
+    the kernels compile for (float32 / float64)."""
+    if opts.scan != "fused":
+        return False
+    dt = tensors[0].dtype
+    return (dt in (torch.float32, torch.float64)
+            and all(t.device.type == "cpu" and t.dtype == dt for t in tensors))
 
 
 def _run_blocks(fn, s0: torch.Tensor, seqs: tuple, consts: tuple,
@@ -221,6 +259,8 @@ def longhorn_scan(x: torch.Tensor, k: torch.Tensor, q: torch.Tensor, eps: torch.
     if x.shape[1] == 1:  # the control step: one update, no block machinery
         s, y = longhorn_update(s0, x[:, 0], k[:, 0], q[:, 0], eps[:, 0])
         return y.unsqueeze(1), s
+    if _fused_applies(opts, x, k, q, eps, s0):
+        return fused_scan(x, k, q, eps, s0, from_beta=False, block=opts.block)
     fn = _chunk_logspace if opts.scan == "chunked" else scan_block
     return _run_blocks(fn, s0, (x, k, q, eps), (), opts)
 
@@ -238,6 +278,9 @@ def longhorn_core(x: torch.Tensor, k: torch.Tensor, q: torch.Tensor, beta: torch
         beta = beta * gamma
     if x.shape[1] == 1 or opts.scan == "chunked":
         y, s = longhorn_scan(x, k, q, longhorn_eps(beta, k), s0, opts)
+        return (y + D * x) * F.silu(z), s
+    if _fused_applies(opts, x, k, q, beta, s0):  # eps = beta / (1 + beta k.k) inside the kernel
+        y, s = fused_scan(x, k, q, beta, s0, from_beta=True, block=opts.block)
         return (y + D * x) * F.silu(z), s
     return _run_blocks(gated_scan_block, s0, (x, k, q, beta, z), (D,), opts)
 
