@@ -2,6 +2,7 @@
 
     robossm bench runtime [--prompt-demos 1,2,4,8,16,32] [--steps 200] [--demo-len 200] [--json PATH] [--threads N]
     robossm bench scan    [--threads N] [--json PATH]      # Longhorn whole-sequence paths compared
+    robossm bench train   [--models robossm icrt] [--configs cpu paper] [--threads 2] [--json PATH]
     robossm bench roofline [--threads N]                   # sgemm peak of this machine
     robossm bench ros ...                                  # serving figures over DDS (robossm_ros.bench.ros_latency)
 """
@@ -50,6 +51,13 @@ def _scan(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    from robossm_ros.bench import train
+    train.run(models=args.models, configs=args.configs, threads=args.threads, reps=args.reps,
+              baseline_reps=args.baseline_reps, demo_len=args.demo_len, bags=args.bags, json_path=args.json)
+    return 0
+
+
 def _roofline(args) -> int:
     from robossm_ros.bench.runtime import measure_matmul_peak
     _threads(args)
@@ -61,7 +69,7 @@ def _roofline(args) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="bench", metavar="{runtime,scan,roofline,ros}")
+    sub = parser.add_subparsers(dest="bench", metavar="{runtime,scan,train,roofline,ros}")
     p = sub.add_parser("runtime", help="RoboSSM vs ICRT prefill and control-step latency (paper Fig. 10)")
     p.add_argument("--prompt-demos", type=_int_list, default=[1, 2, 4, 8, 16, 32],
                    help="comma-separated prompt sizes N (demonstrations)")
@@ -86,6 +94,20 @@ def register(parser: argparse.ArgumentParser) -> None:
     s.add_argument("--json", metavar="PATH")
     s.add_argument("--no-compile", dest="compile", action="store_false", help="skip the torch.compile'd variant")
     s.set_defaults(func=_scan)
+
+    t = sub.add_parser("train", help="one optimiser step of the trainer, split into its parts: today's "
+                                     "end-to-end path vs frozen-encoder features + fused scan")
+    t.add_argument("--models", nargs="+", choices=["robossm", "icrt"], default=["robossm", "icrt"])
+    t.add_argument("--configs", nargs="+", choices=["cpu", "paper"], default=["cpu", "paper"],
+                   help="cpu: d_model 256, 64 px; paper: d_model 512, 128 px")
+    t.add_argument("--threads", type=_positive, default=2, help="torch (and numba) threads (default 2)")
+    t.add_argument("--reps", type=_positive, default=3, help="timed steps of the fast path (median)")
+    t.add_argument("--baseline-reps", type=_positive, default=2, help="timed steps of the slower paths")
+    t.add_argument("--demo-len", type=_positive, default=192,
+                   help="steps per demo; a sample is 2 prompt demos + 1 query (192 -> T = 576)")
+    t.add_argument("--bags", default=None, help="real demo bags (default: synthetic demos written as bags)")
+    t.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
+    t.set_defaults(func=_train)
 
     r = sub.add_parser("roofline", help="measured sgemm peak of this machine")
     r.add_argument("--threads", type=_positive)

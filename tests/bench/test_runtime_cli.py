@@ -54,7 +54,7 @@ def test_scan_and_roofline_subcommands(tmp_path, capsys):
                "--d-state", "4", "--no-compile", "--json", str(out)])
     assert rc == 0
     rows = json.loads(out.read_text())
-    assert {r["mode"] for r in rows} == {"infer", "train"} and {r["scan"] for r in rows} == {"blockwise", "chunked"}
+    assert {r["mode"] for r in rows} == {"infer", "train"} and {r["scan"] for r in rows} == {"fused", "blockwise", "chunked"}
     assert main(["bench", "roofline"]) == 0
     assert "GFLOP/s" in capsys.readouterr().out
 
