@@ -42,6 +42,22 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _main(argv)
+    except ValueError as exc:
+        # a bad bag or checkpoint given on the command line, wherever a group lets it escape (e.g. the
+        # training cache): one line naming the file, not a traceback
+        from robossm_ros.data.bagio import BagError
+        from robossm_ros.models.checkpoint import CheckpointError
+
+        if not isinstance(exc, (BagError, CheckpointError)):
+            raise
+        group = argv[0] if argv and argv[0] in GROUPS else ""
+        print(f"robossm {group}: {exc}".replace("  ", " "), file=sys.stderr)
+        return 1
+
+
+def _main(argv: list[str]) -> int:
     if argv and argv[0] in GROUPS:
         mod = importlib.import_module(GROUPS[argv[0]][0])
         if getattr(mod, "RAW_ARGS", False):  # the group parses its own options (e.g. eval --over-ros)

@@ -114,7 +114,7 @@ def _evaluate(args, preset, out: Path):
     """The evaluation points of ``args`` (checkpoints x tasks x N x alpha x gamma x seed), evaluated."""
     from robossm_ros.eval.protocol import Point
     from robossm_ros.eval.runner import evaluate
-    from robossm_ros.models.checkpoint import read_checkpoint_info
+    from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info
     from robossm_ros.sim import suites
 
     suite = args.suite or (preset.suite if preset else "libero_object")
@@ -125,6 +125,9 @@ def _evaluate(args, preset, out: Path):
     points = []
     for label, ckpt in _checkpoints(args.checkpoint):
         info = read_checkpoint_info(ckpt)
+        # the weights too, once, here: a truncated, pickled or NaN checkpoint fails now with its name,
+        # not in a worker after the simulator is built
+        load_policy(ckpt)
         if not info["config"]["use_prompts"]:
             n_grid = [0]  # MTL: no prompt
         elif preset and preset.match_train:

@@ -83,8 +83,12 @@ class Orchestrator:
     def _check_alive(self) -> None:
         for p in self.processes:
             if not p.alive():
-                raise RuntimeError(f"{p.name} exited with code {p.proc.returncode}; log {p.log_path}:\n"
-                                   f"{p.log_text()}")
+                log = p.log_text()
+                # spin_node's start-up error is one line "name: why": lead with it
+                why = [ln for ln in log.splitlines() if ln.startswith(f"{p.name}: ")]
+                head = (f"{p.name} failed to start: {why[-1][len(p.name) + 2:]}" if why and p.proc.returncode == 2
+                        else f"{p.name} exited with code {p.proc.returncode}")
+                raise RuntimeError(f"{head} (log {p.log_path}); its last output:\n{log}")
 
     def _wait_future(self, fut, timeout_s: float, what: str):
         deadline = time.monotonic() + timeout_s
