@@ -9,11 +9,12 @@ policy_node:
     # The prompt: bag files, directories of bags or globs, read at start-up and prefilled once.
     # Set at run time to add demonstrations (a list extending this one prefills only the new bags):
     #   ros2 param set /policy_node prompt_bags "['bags/libero_object', 'more/*']"
+    # An empty list (or leaving it out) starts without demonstrations (an MTL checkpoint takes none).
     prompt_bags: [REPLACE/WITH/a_directory_of_demo_bags]
     # realtime: a timer at control_rate_hz answers the freshest observation;
     # lockstep: answer each observation triple exactly once (with sim_bridge_node mode lockstep).
     mode: realtime
-    control_rate_hz: 20.0
+    control_rate_hz: 20.0  # in [1, 1000] Hz
     # Task instruction, for language-conditioned checkpoints only (`w/ lang`, MTL); empty = the one
     # recorded in the first prompt bag. Settable at run time (the prompt is prefilled again).
     instruction: ""
@@ -34,4 +35,5 @@ policy_node:
     max_obs_age_s: 0.5
     # Cap on a live recording (~/start_recording .. ~/stop_recording), in control steps.
     record_max_steps: 5000
+    # How often diagnostics are published (seconds, in [0.01, 3600]); settable at run time.
     diagnostics_period_s: 1.0

@@ -1,7 +1,9 @@
 """``ros2 run robossm_ros policy_node``: a prompted RoboSSM (or ICRT) policy serving a robot.
 
-Start-up: load the checkpoint (the model type, RoboSSM or ICRT, comes from it), read the prompt
-bags, prefill the prompt state once and keep it. Each episode starts from a copy of that state.
+Start-up: load the checkpoint (the model type, RoboSSM or ICRT, comes from it), warm the model up
+(first-call compilation and kernels, so neither the first observation nor a prompt set at run time pays
+them), read the prompt bags, prefill the prompt state once and keep it; only then "ready" and the
+services. Each episode starts from a copy of that state.
 
 Topics (relative names; remap them, don't configure them):
   in   camera/agentview/image_raw, camera/wrist/image_raw  sensor_msgs/Image rgb8   (sensor-data QoS)
@@ -29,7 +31,11 @@ Modes:
 - ``lockstep``: answers each observation triple (identical stamps, as the sim bridge publishes them)
   exactly once, as soon as it is complete; a re-sent observation gets the cached action again.
 
-A malformed message is logged (throttled) and dropped: the node never dies of one bad message.
+A malformed message is logged (throttled) and dropped: the node never dies of one bad message. An
+observation whose proprio does not survive the model's dtype (a finite but huge joint value: 1e38
+overflows float32 after normalisation) is refused with a throttled warning before the state is
+replaced, so the next valid observation is answered (diagnostics: rejected_observations). Parameter
+changes are atomic (all or nothing) and a refusal names the parameter and what it expects.
 """
 from __future__ import annotations
 
@@ -415,7 +421,7 @@ class PolicyNode(Node):
             "obs_to_action_ms_p50": ms(self._obs_to_action_ms, 50),
             "obs_to_action_ms_p99": ms(self._obs_to_action_ms, 99),
             "prompt_demos": str(self.prompt.n_demos), "prompt_steps": str(self.prompt.n_steps),
-            "prompt_prefill_s": f"{self.prompt.last_prefill_s:.3f}",
+            "prompt_prefill_s": f"{self.prompt.last_prefill_s:.3f}", "gamma": f"{self.prompt.gamma:g}",
             "episode_steps": str(self._steps_since_reset),
             "recording": str(self.recorder.active), "recorded_actions": str(self.recorder.n_actions),
             "stale_ticks": str(self._counts["stale"]), "missing_ticks": str(self._counts["missing"]),

@@ -28,6 +28,8 @@ def ros_install(tmp_path_factory) -> Path:
     if env_path:
         package_prefix(env_path)  # raises with a clear message if it is not an install
         return Path(env_path)
+    if "install" in _BUILT:  # another directory's conftest (tests/corpus) imports this fixture too
+        return _BUILT["install"]
     colcon = shutil.which("colcon", path=str(Path(sys.prefix) / "bin")) or shutil.which("colcon")
     if colcon is None:
         pytest.fail("colcon not found (pip install colcon-common-extensions) and ROBOSSM_INSTALL is unset")
@@ -37,7 +39,25 @@ def ros_install(tmp_path_factory) -> Path:
     res = subprocess.run(cmd, cwd=base, capture_output=True, text=True, timeout=300)
     if res.returncode != 0:
         pytest.fail(f"colcon build failed ({' '.join(cmd)}):\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}")
+    _warm_numba_cache(base / "install")
+    _BUILT["install"] = base / "install"
     return base / "install"
+
+
+_BUILT: dict[str, Path] = {}  # one colcon build per session
+
+
+def _warm_numba_cache(install: Path) -> None:
+    """Compile the fused Longhorn kernels of this install once (numba's on-disk cache sits beside the
+    installed module), so that the nodes a session starts, often several at once, load them in well
+    under a second at start-up instead of each compiling them (~15 s)."""
+    from robossm_ros.nodes.launcher import ros_environment
+
+    code = ("from robossm_ros.models import longhorn_fused as f\n"
+            "f.warm_up() if hasattr(f, 'warm_up') else None\n")
+    # cwd: not the checkout, so that `-c` imports the installed copy whose cache the nodes use
+    subprocess.run([sys.executable, "-c", code], env=ros_environment(0, install), cwd=install,
+                   capture_output=True, timeout=600)  # best effort: without numba (or this module) there is nothing to warm
 
 
 TINY_IMAGE = 32  # the "tiny" preset's image size

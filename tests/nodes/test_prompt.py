@@ -140,9 +140,16 @@ def test_a_prompt_bag_with_a_huge_joint_is_refused_naming_it(prompt_bags, tmp_pa
         with pytest.raises(ValueError, match="huge_bag") as exc:
             pm.set_sources([bag_a, bad])
         assert "gripper[1]" in str(exc.value)
-    with pytest.raises(ValueError, match="live recording: step 4: gripper\\[1\\] = 1e\\+38 is not finite in float32"):
+    with pytest.raises(ValueError, match="live recording: field 'gripper' must be at most 1e\\+06"):
+        pm.add_live(huge)  # the episode check refuses it first
+    # the model-dtype check behind it: a value the episode check lets through can still overflow
+    # (a float16 model, a tinier std); simulated with a std of 1e-34
+    policy.normalizer.proprio_std[8] = 1e-34
+    huge.gripper[4, 1] = 1e5
+    with pytest.raises(ValueError, match="live recording: step 4: gripper\\[1\\] = 100000 is not finite in float32"):
         pm.add_live(huge)
     assert pm.n_demos == 1
+    policy.normalizer.proprio_std[8] = 0.01
     assert np.all(np.isfinite(_act(policy, pm.fresh_state(), ep)))
 
 

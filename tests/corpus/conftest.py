@@ -1,0 +1,42 @@
+"""The adversarial corpus (issue 12): shared fixtures and the tally printed at the end of the run.
+
+Every case records what happened: ``clear_error`` (refused with one line naming the file / topic /
+field), ``handled`` (bad input absorbed: the node keeps answering, the run keeps its records),
+``unclear`` (refused, but the message is not one clear line), ``crash`` (a traceback or a dead
+process), ``hang`` (no answer within its time limit); plus ``records_lost`` and ``orphans``
+(processes left running).
+"""
+from __future__ import annotations
+
+from collections import Counter
+
+import pytest
+
+from tests.nodes.conftest import make_tiny_checkpoint, prompt_bags, ros_install, tiny_checkpoint  # noqa: F401
+
+TALLY: Counter = Counter()
+CASES: list[tuple[str, str, str]] = []  # (case, outcome, detail)
+
+
+def record(case: str, outcome: str, detail: str = "") -> None:
+    assert outcome in ("clear_error", "handled", "unclear", "crash", "hang"), outcome
+    TALLY["cases"] += 1
+    TALLY[outcome] += 1
+    CASES.append((case, outcome, detail))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not TALLY:
+        return
+    tr = terminalreporter
+    tr.section("adversarial corpus (issue 12)")
+    keys = ("cases", "clear_error", "handled", "unclear", "crash", "hang", "records_lost", "orphans")
+    tr.write_line("  ".join(f"{k}={TALLY.get(k, 0)}" for k in keys))
+    for case, outcome, detail in CASES:
+        if outcome not in ("clear_error", "handled"):
+            tr.write_line(f"  {outcome}: {case}: {detail[:300]}")
+
+
+@pytest.fixture
+def tally():
+    return record
