@@ -54,7 +54,8 @@ def _scan(args) -> int:
 def _train(args) -> int:
     from robossm_ros.bench import train
     train.run(models=args.models, configs=args.configs, threads=args.threads, reps=args.reps,
-              baseline_reps=args.baseline_reps, demo_len=args.demo_len, bags=args.bags, json_path=args.json)
+              baseline_reps=args.baseline_reps, demo_len=args.demo_len, bags=args.bags, json_path=args.json,
+              end_to_end_fused=args.end_to_end_fused)
     return 0
 
 
@@ -102,7 +103,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                    help="cpu: d_model 256, 64 px; paper: d_model 512, 128 px")
     t.add_argument("--threads", type=_positive, default=2, help="torch (and numba) threads (default 2)")
     t.add_argument("--reps", type=_positive, default=3, help="timed steps of the fast path (median)")
-    t.add_argument("--baseline-reps", type=_positive, default=2, help="timed steps of the slower paths")
+    t.add_argument("--baseline-reps", type=_positive, default=1, help="timed steps of the slower paths")
+    t.add_argument("--end-to-end-fused", action="store_true",
+                   help="also time the end-to-end step with the fused scan (slow: the CNNs dominate it)")
     t.add_argument("--demo-len", type=_positive, default=192,
                    help="steps per demo; a sample is 2 prompt demos + 1 query (192 -> T = 576)")
     t.add_argument("--bags", default=None, help="real demo bags (default: synthetic demos written as bags)")

@@ -7,8 +7,8 @@ one process, so a speed-up is a ratio measured under the same conditions:
 - ``baseline``: the training path before the fused scan: end to end (both camera CNNs forward and
   backward on every frame of every sample) with the eager blockwise Longhorn scan;
 - ``fast``: frozen camera CNNs whose per-frame features come from the feature cache
-  (:mod:`robossm_ros.train.features`) and the fused Longhorn scan. The same step end to end with the
-  fused scan is measured too (``end_to_end_fused_step_s``).
+  (:mod:`robossm_ros.train.features`) and the fused Longhorn scan. With ``end_to_end_fused`` the same
+  step end to end with the fused scan is measured too (``end_to_end_fused_step_s``).
 
 ``step_s`` is the median wall time of ``Trainer.train_step`` (sampling and augmentation, forward, loss,
 backward, gradient clipping, AdamW) on the same batches; the parts are timed separately on the same
@@ -154,8 +154,8 @@ def _step_time(trainer: Trainer, batches: list[list[int]], reps: int) -> float:
 
 
 def run(models=("robossm", "icrt"), configs=("cpu", "paper"), threads: int = 2, reps: int = 3,
-        baseline_reps: int = 2, demo_len: int = 192, prompt_demos: int = 2, bags: str | None = None,
-        json_path: str | None = None, copies: int = 2) -> list[dict]:
+        baseline_reps: int = 1, demo_len: int = 192, prompt_demos: int = 2, bags: str | None = None,
+        json_path: str | None = None, copies: int = 2, end_to_end_fused: bool = False) -> list[dict]:
     """Measure and print; returns the rows (also written to ``json_path`` as a JSON list)."""
     torch.set_num_threads(threads)
     fused = "fused" if fused_available() else "blockwise"
@@ -177,14 +177,15 @@ def run(models=("robossm", "icrt"), configs=("cpu", "paper"), threads: int = 2, 
                 ckpt = work / f"{model}_{size}_src"
                 save_policy(base.policy, ckpt)
                 fast = _trainer(src, work, model, size, "frozen", fused, threads, prompt_demos, str(ckpt), copies)
-                e2e = _trainer(src, work, model, size, "end_to_end", fused, threads, prompt_demos, "", 0)
+                e2e = (_trainer(src, work, model, size, "end_to_end", fused, threads, prompt_demos, "", 0)
+                       if end_to_end_fused else None)
                 for path, t, n in (("baseline", base, baseline_reps), ("fast", fast, reps)):
                     row = {"model": model, "config": size, "path": path, "threads": threads,
                            "step_s": _step_time(t, batches, n), **_parts(t, batches[0], n),
                            "batch": 4, "T": (prompt_demos + 1) * demo_len,
                            "scan": t.policy.backbone.scan_options.scan if hasattr(t.policy.backbone, "scan_options")
                            else None, "encoder": t.cfg.encoder}
-                    if path == "fast":
+                    if path == "fast" and e2e is not None:
                         row["end_to_end_fused_step_s"] = _step_time(e2e, batches, baseline_reps)
                     rows.append(row)
                     sc = row["scan_fwd_bwd_s"]
@@ -196,7 +197,8 @@ def run(models=("robossm", "icrt"), configs=("cpu", "paper"), threads: int = 2, 
                 sb, sf = b["scan_fwd_bwd_s"], f["scan_fwd_bwd_s"]
                 print(f"  {model} {size}: step {b['step_s'] / f['step_s']:.1f}x faster"
                       + (f", scan fwd+bwd {sb / sf:.1f}x" if sb and sf else "")
-                      + f", end to end with the fused scan {b['step_s'] / f['end_to_end_fused_step_s']:.1f}x"
+                      + (f", end to end with the fused scan {b['step_s'] / f['end_to_end_fused_step_s']:.1f}x"
+                         if e2e is not None else "")
                       + f" ({3600 / f['step_s']:.0f} fast steps per hour)", flush=True)
     if json_path:
         Path(json_path).write_text(json.dumps(rows, indent=1))

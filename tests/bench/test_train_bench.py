@@ -7,7 +7,7 @@ from robossm_ros.bench import train
 def test_bench_train_rows(tmp_path):
     out = tmp_path / "rows.json"
     rows = train.run(models=("robossm", "icrt"), configs=("tiny",), threads=1, reps=1, baseline_reps=1,
-                     demo_len=12, json_path=str(out))
+                     demo_len=12, json_path=str(out), end_to_end_fused=True)
     assert json.loads(out.read_text()) == rows
     assert [(r["model"], r["path"]) for r in rows] == [("robossm", "baseline"), ("robossm", "fast"),
                                                        ("icrt", "baseline"), ("icrt", "fast")]
