@@ -275,7 +275,7 @@ def test_bad_prompts_and_observations_raise(kind):
         p.prefill([episode(3, 1), episode(3, 2, size=64)])
     nan_ep = episode(3, 1)
     nan_ep.joint_pos[1, 2] = np.nan
-    with pytest.raises(ValueError, match="prompt\\[0\\].*NaN"):
+    with pytest.raises(ValueError, match="prompt\\[0\\].*joint_pos.*finite.*nan"):
         p.prefill([nan_ep])
     short = episode(3, 1)
     short.wrist = short.wrist[:2]
