@@ -3,6 +3,7 @@
     robossm bench runtime [--prompt-demos 1,2,4,8,16,32] [--steps 200] [--demo-len 200] [--json PATH] [--threads N]
     robossm bench scan    [--threads N] [--json PATH]      # Longhorn whole-sequence paths compared
     robossm bench train   [--models robossm icrt] [--configs cpu paper] [--threads 2] [--json PATH]
+    robossm bench prefill [--demos 32] [--paths blockwise blockwise+compile fused] [--cold-numba]
     robossm bench roofline [--threads N]                   # sgemm peak of this machine
     robossm bench ros ...                                  # serving figures over DDS (robossm_ros.bench.ros_latency)
 """
@@ -59,6 +60,13 @@ def _train(args) -> int:
     return 0
 
 
+def _prefill(args) -> int:
+    from robossm_ros.bench import prefill
+    prefill.run(checkpoint=args.checkpoint, paths=args.paths, demos=args.demos, demo_len=args.demo_len,
+                reps=args.reps, threads=args.threads, cold_numba=args.cold_numba, json_path=args.json)
+    return 0
+
+
 def _roofline(args) -> int:
     from robossm_ros.bench.runtime import measure_matmul_peak
     _threads(args)
@@ -70,7 +78,7 @@ def _roofline(args) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="bench", metavar="{runtime,scan,train,roofline,ros}")
+    sub = parser.add_subparsers(dest="bench", metavar="{runtime,scan,train,prefill,roofline,ros}")
     p = sub.add_parser("runtime", help="RoboSSM vs ICRT prefill and control-step latency (paper Fig. 10)")
     p.add_argument("--prompt-demos", type=_int_list, default=[1, 2, 4, 8, 16, 32],
                    help="comma-separated prompt sizes N (demonstrations)")
@@ -111,6 +119,18 @@ def register(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--bags", default=None, help="real demo bags (default: synthetic demos written as bags)")
     t.add_argument("--json", metavar="PATH", help="write the rows as a JSON list")
     t.set_defaults(func=_train)
+
+    f = sub.add_parser("prefill", help="a fresh process's first prompt prefill vs a warm one, per scan path")
+    f.add_argument("--checkpoint", default="pretrained:robossm_libero_object")
+    f.add_argument("--paths", nargs="+", choices=["blockwise", "blockwise+compile", "fused"],
+                   default=["blockwise", "blockwise+compile", "fused"])
+    f.add_argument("--demos", type=_positive, default=32)
+    f.add_argument("--demo-len", type=_positive, default=136, help="steps per demo (136: the cream-cheese demos' mean)")
+    f.add_argument("--reps", type=_positive, default=2, help="warm prefills after the first (median)")
+    f.add_argument("--threads", type=_positive, default=2)
+    f.add_argument("--cold-numba", action="store_true", help="also start from an empty numba cache (first install)")
+    f.add_argument("--json", metavar="PATH")
+    f.set_defaults(func=_prefill)
 
     r = sub.add_parser("roofline", help="measured sgemm peak of this machine")
     r.add_argument("--threads", type=_positive)

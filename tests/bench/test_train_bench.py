@@ -18,3 +18,13 @@ def test_bench_train_rows(tmp_path):
         assert (r["scan_fwd_bwd_s"] is None) == (r["model"] == "icrt")
     assert rows[1]["encoder"] == "frozen" and rows[0]["encoder"] == "end_to_end"
     assert rows[0]["scan"] == "blockwise" and rows[1]["end_to_end_fused_step_s"] > 0
+
+
+def test_bench_prefill_fresh_processes(tmp_path):
+    from robossm_ros.bench import prefill
+
+    rows = prefill.run(paths=("blockwise", "fused"), demos=2, demo_len=8, reps=1, threads=1,
+                       json_path=str(tmp_path / "p.json"))
+    assert [r["path"] for r in rows] == ["blockwise", "fused"]
+    for r in rows:
+        assert r["first_prefill_s"] > 0 and r["warm_prefill_s"] > 0 and r["prompt_steps"] == 16
