@@ -77,15 +77,17 @@ def test_bad_config_is_rejected(demo_bags, tmp_path):
         Trainer(_cfg(Path(__file__).parent, tmp_path / "y"), quiet=True)
 
 
-def test_ddp_two_processes_train_the_same_model(demo_bags, tmp_path):
-    """torchrun --nproc-per-node 2 (gloo) == one process on the same data, same global batch."""
-    Trainer(_cfg(demo_bags, tmp_path / "one", epochs=1, augment=True), quiet=True).run()
+@pytest.mark.parametrize("encoder", ["end_to_end", "frozen"])
+def test_ddp_two_processes_train_the_same_model(demo_bags, tmp_path, encoder):
+    """torchrun --nproc-per-node 2 (gloo) == one process on the same data, same global batch (both the
+    end-to-end path and frozen-encoder training from the feature cache, which rank 0 builds)."""
+    Trainer(_cfg(demo_bags, tmp_path / "one", epochs=1, augment=True, encoder=encoder), quiet=True).run()
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
            "-m", "robossm_ros.cli", "train", "--bags", str(demo_bags), "--out", str(tmp_path / "two"),
            "--size", "tiny", "--image-size", "32", "--epochs", "1", "--batch-size", "2", "--prompt-demos", "1", "--val-demos", "1",
-           "--lr", "1e-3", "--lr-min", "1e-4", "--max-batches", "3", "--cache-dir", str(tmp_path / "cache"),
-           "--threads", "1"]
+           "--lr", "1e-3", "--lr-min", "1e-4", "--max-batches", "3", "--cache-dir", str(tmp_path / "ddp" / "cache"),
+           "--threads", "1", "--encoder", encoder]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     # the loss of every global batch is the same (this catches a wrong sample split or loss weighting)
