@@ -122,8 +122,8 @@ def register(parser: argparse.ArgumentParser) -> None:
 
     f = sub.add_parser("prefill", help="a fresh process's first prompt prefill vs a warm one, per scan path")
     f.add_argument("--checkpoint", default="pretrained:robossm_libero_object")
-    f.add_argument("--paths", nargs="+", choices=["blockwise", "blockwise+compile", "fused"],
-                   default=["blockwise", "blockwise+compile", "fused"])
+    f.add_argument("--paths", nargs="+", choices=["blockwise", "blockwise+compile", "fused", "fused+warm_up"],
+                   default=["blockwise", "blockwise+compile", "fused", "fused+warm_up"])
     f.add_argument("--demos", type=_positive, default=32)
     f.add_argument("--demo-len", type=_positive, default=136, help="steps per demo (136: the cream-cheese demos' mean)")
     f.add_argument("--reps", type=_positive, default=2, help="warm prefills after the first (median)")

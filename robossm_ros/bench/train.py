@@ -97,7 +97,8 @@ def _parts(trainer: Trainer, ks: list[int], reps: int) -> dict:
                                          batch.get("language"))
         return policy._embed(batch["agentview"], batch["wrist"], batch["proprio"], batch.get("language"))
 
-    h = embed()
+    with torch.no_grad():
+        h = embed()
     gh = torch.randn_like(h)
     out["encoder_fwd_bwd_s"] = _median_time(lambda: embed().backward(gh), reps)
     hd = h.detach().requires_grad_()
@@ -142,13 +143,14 @@ def _trainer(bags: Path, work: Path, model: str, size: str, encoder: str, scan: 
     return t
 
 
-def _step_time(trainer: Trainer, batches: list[list[int]], reps: int) -> float:
+def _step_time(trainer: Trainer, batches: list[list[int]], reps: int, warm: bool = True) -> float:
+    """Median of ``reps`` steps; with ``warm`` one more step first (allocator, kernels) is not counted."""
     times = []
-    for r in range(reps + 1):  # the first step warms allocator and kernels: not counted
+    for r in range(reps + int(warm)):
         ks = batches[r % len(batches)]
         t0 = time.perf_counter()
         trainer.train_step(ks, 1e-4)
-        if r:
+        if r or not warm:
             times.append(time.perf_counter() - t0)
     return statistics.median(times)
 
@@ -180,8 +182,9 @@ def run(models=("robossm", "icrt"), configs=("cpu", "paper"), threads: int = 2, 
                 e2e = (_trainer(src, work, model, size, "end_to_end", fused, threads, prompt_demos, "", 0)
                        if end_to_end_fused else None)
                 for path, t, n in (("baseline", base, baseline_reps), ("fast", fast, reps)):
+                    parts = _parts(t, batches[0], n)  # first: it also warms the path up for the step timing
                     row = {"model": model, "config": size, "path": path, "threads": threads,
-                           "step_s": _step_time(t, batches, n), **_parts(t, batches[0], n),
+                           "step_s": _step_time(t, batches, n, warm=path == "fast"), **parts,
                            "batch": 4, "T": (prompt_demos + 1) * demo_len,
                            "scan": t.policy.backbone.scan_options.scan if hasattr(t.policy.backbone, "scan_options")
                            else None, "encoder": t.cfg.encoder}

@@ -14,6 +14,7 @@ from torch import nn
 from robossm_ros.data.episode import CAMERAS, PROPRIO_DIM
 
 LANGUAGE_DIM = 384  # all-MiniLM-L6-v2 sentence embeddings
+CHANNELS_LAST_MIN_BATCH = 64  # frames from which a no-grad CNN call runs channels-last (see CameraCNN.forward)
 FEATURE_SUFFIX = "_feat"  # batch key of a camera's precomputed CNN features: "agentview_feat", "wrist_feat"
 
 
@@ -62,9 +63,13 @@ class CameraCNN(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Args: images (N, H, W, 3) uint8. Returns: (N, out_features)."""
         dtype = self.proj.weight.dtype
-        # NCHW-contiguous, not the channels-last view the permute gives: for a channels-last input the conv
-        # re-lays out its weights on every call (a 128x64x3x3 copy in the last layer; ~0.2 ms per batch-1 image).
-        x = images.permute(0, 3, 1, 2).to(dtype, copy=True, memory_format=torch.contiguous_format)  # (N, 3, H, W)
+        # Memory layout only (the result is the same to rounding): NCHW-contiguous for small batches - for a
+        # channels-last input the conv re-lays out its weights on every call (a 128x64x3x3 copy in the last
+        # layer; ~0.2 ms per batch-1 image) - but channels-last for large batches without gradients (prefill,
+        # feature caching), where oneDNN's NHWC kernels ran 1.65x faster (512 frames at 64 px, 2 threads).
+        layout = (torch.channels_last if images.shape[0] >= CHANNELS_LAST_MIN_BATCH and not torch.is_grad_enabled()
+                  else torch.contiguous_format)
+        x = images.permute(0, 3, 1, 2).to(dtype, copy=True, memory_format=layout)  # (N, 3, H, W)
         x = x.mul_(2.0 / 255.0).sub_(1.0)  # in [-1, 1]; in place: x is this call's own copy
         *convs, pool, flatten = self.convs
         for layer in convs:

@@ -15,6 +15,7 @@ independent copy; for the Transformer the KV cache is shared copy-on-write, so k
 """
 from __future__ import annotations
 
+import time
 import warnings
 
 from collections.abc import Mapping, Sequence
@@ -25,8 +26,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from robossm_ros.data.episode import ACTION_DIM, CAMERAS, PROPRIO_DIM, Episode
+from robossm_ros.data.episode import ACTION_DIM, CAMERAS, PROPRIO_DIM, Episode, EpisodeInfo
 from robossm_ros.models.encoders import FEATURE_SUFFIX, EncoderConfig, ObservationEncoder
+from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused
 
 LOSSES = ("l1", "mse")
 VARIANTS = {
@@ -558,8 +560,6 @@ class SequencePolicy(nn.Module):
     def warm_up_step(self, state: PolicyState | None = None, steps: int = 3) -> float:
         """Run a few control steps on blank observations (nothing is kept), so that a compiled step
         compiles now rather than on the first real observation. Returns the seconds it took."""
-        import time
-
         t0 = time.perf_counter()
         S = self.config.encoder.image_size
         blank = np.zeros((S, S, 3), dtype=np.uint8)
@@ -569,6 +569,36 @@ class SequencePolicy(nn.Module):
         for _ in range(steps):
             _, s = self.step(obs, s)
         return time.perf_counter() - t0
+
+    def warm_up(self) -> str:
+        """Pay every first-call cost now (before a node reports ready); returns what was done.
+
+        A fresh process's first prefill took ~9x a warm one: the Longhorn kernels compile or load from
+        numba's disk cache, and the CNN's and the scan's kernels are set up on first use; its first step
+        likewise. This runs, on blank inputs (nothing is kept): the fused kernels' warm-up (RoboSSM, where
+        numba is available), one prefill longer than an encoder chunk (prompted policies), and
+        :meth:`warm_up_step` (which also compiles a ``compile_step`` control step).
+        """
+        t0 = time.perf_counter()
+        done = []
+        if self.model_type == "robossm":
+            try:
+                done.append("fused Longhorn kernels" if warm_up_fused() else "no fused kernels (numba unavailable)")
+            except Exception as exc:  # noqa: BLE001 - a warm-up never stops a node: the scan falls back to blockwise
+                done.append(f"fused Longhorn kernels failed to warm up ({type(exc).__name__}: {exc})")
+        language = (np.zeros(self.config.encoder.language_dim, dtype=np.float32)
+                    if self.config.use_language else None)
+        if self.config.use_prompts:
+            S = self.config.encoder.image_size
+            T = PREFILL_ENCODE_CHUNK + 65  # a full encoder chunk, then a partial one; full and partial scan blocks
+            blank = np.zeros((T, S, S, 3), dtype=np.uint8)
+            ep = Episode(blank, blank, np.zeros((T, 7)), np.zeros((T, PROPRIO_DIM - 7)), np.zeros((T, ACTION_DIM)),
+                         np.arange(T, dtype=np.int64), EpisodeInfo())
+            self.prefill([ep], language=language)
+            done.append(f"a {T}-step prefill")
+        self.warm_up_step()
+        done.append("3 control steps")
+        return f"warmed up in {time.perf_counter() - t0:.2f} s: " + ", ".join(done)
 
     def set_runtime(self, **options) -> None:
         """Runtime settings that do not change results: ``compile_step`` compiles the control step's

@@ -247,43 +247,5 @@ def instruction_embedding(instruction: str, sources: list[str]):
 
 
 def warm_up(policy) -> str:
-    """Pay every first-call cost of ``policy`` now, before a node reports ready; returns what was done.
-
-    A fresh process's first prefill used to take ~9x a warm one (the fused Longhorn kernels compile or load
-    from numba's cache, the CNN's and scan's kernels are set up on first use), and its first step
-    likewise: a prompt set at run time, or the first observation, paid it. This runs, on blank inputs
-    (nothing is kept): the fused kernels' :func:`~robossm_ros.models.longhorn_fused.warm_up` if that
-    module is there, one prefill longer than an encoder chunk (prompted policies), and
-    ``policy.warm_up_step()`` (which also compiles a ``compile_step`` control step).
-    """
-    import numpy as np
-
-    from robossm_ros.data.episode import EpisodeInfo, PROPRIO_DIM
-    from robossm_ros.models.policy import PREFILL_ENCODE_CHUNK
-
-    done = []
-    t0 = time.perf_counter()
-    try:
-        from robossm_ros.models import longhorn_fused
-    except ImportError:  # not in this version, or numba missing
-        longhorn_fused = None
-    fused_warm = getattr(longhorn_fused, "warm_up", None)
-    if fused_warm is not None:
-        try:
-            if fused_warm():
-                done.append("fused Longhorn kernels")
-        except Exception as exc:  # noqa: BLE001 - a warm-up must never stop the node; the scan falls back
-            done.append(f"fused Longhorn kernels failed to warm up ({type(exc).__name__}: {exc})")
-    language = (np.zeros(policy.config.encoder.language_dim, dtype=np.float32)
-                if policy.config.use_language else None)
-    if policy.config.use_prompts:
-        S = policy.config.encoder.image_size
-        T = PREFILL_ENCODE_CHUNK + 65  # a full encoder chunk, then a partial one; full and partial scan blocks
-        blank = np.zeros((T, S, S, 3), dtype=np.uint8)
-        ep = Episode(blank, blank, np.zeros((T, 7)), np.zeros((T, PROPRIO_DIM - 7)), np.zeros((T, 7)),
-                     np.arange(T, dtype=np.int64), EpisodeInfo())
-        policy.prefill([ep], language=language)
-        done.append(f"a {T}-step prefill")
-    policy.warm_up_step()
-    done.append("3 control steps")
-    return f"warmed up in {time.perf_counter() - t0:.2f} s: " + ", ".join(done)
+    """Pay every first-call cost of ``policy`` before a node reports ready (see ``SequencePolicy.warm_up``)."""
+    return policy.warm_up()
