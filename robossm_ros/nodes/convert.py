@@ -6,8 +6,15 @@ sensor_msgs/JointState matched *by name* (a robot may publish its joints in any 
 joints); the action is a sensor_msgs/JointState whose names are the action names and whose
 header.stamp is the stamp of the observation it answers.
 
+A robot's own cameras and joints (policy_node): :func:`camera_msg_to_array` decodes a sensor_msgs/Image
+in rgb8, bgr8, rgba8 or bgra8, or a JPEG/PNG sensor_msgs/CompressedImage, of any size, and fits it to the
+checkpoint's image (crop and resize: :mod:`robossm_ros.nodes.camera`); :func:`proprio_joint_names`
+checks the mapping from the robot's joint names to the checkpoint's proprio order, and
+:func:`joint_state_to_arrays` applies it.
+
 A malformed message raises :class:`ConversionError` naming the topic, the field and what was
-expected. Callers log it and drop the message; a node never dies of one bad message.
+expected (:class:`UnsupportedEncodingError` for an encoding or format that is not decoded at all).
+Callers log it and drop the message; a node never dies of one bad message.
 """
 from __future__ import annotations
 
@@ -17,16 +24,21 @@ from functools import lru_cache
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from sensor_msgs.msg import Image, JointState
+from sensor_msgs.msg import CompressedImage, Image, JointState
 
 from robossm_ros.data.episode import ACTION_DIM, GRIPPER_DIM, JOINT_DIM
 from robossm_ros.data.contract import load_contract
+from robossm_ros.nodes.camera import CameraFit, FrameError, UnsupportedEncoding
 
 NS_PER_S = 1_000_000_000
 
 
 class ConversionError(ValueError):
     """A message that does not meet the wire contract (the message says topic, field, expected)."""
+
+
+class UnsupportedEncodingError(ConversionError):
+    """An image encoding or compressed format that is not decoded (the message names it)."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +117,26 @@ def image_to_array(msg: Image, topic: str, expect_hw: tuple[int, int] | None = N
     return rows.reshape(h, w, 3).copy()
 
 
+def camera_msg_to_array(msg: Image | CompressedImage, topic: str, fit: CameraFit) -> np.ndarray:
+    """A robot camera's frame -> the checkpoint's (H, W, 3) uint8 RGB image (a new array).
+
+    ``msg`` is a sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8; rows may be padded) or a
+    sensor_msgs/CompressedImage (JPEG or PNG) of any size; ``fit`` crops and resizes it.
+
+    Raises:
+        UnsupportedEncodingError: another encoding or format (the message names it);
+        ConversionError: inconsistent sizes or data, undecodable bytes, a crop box outside the frame.
+    """
+    try:
+        if isinstance(msg, CompressedImage):
+            return fit.from_compressed(msg.data, msg.format)
+        return fit.from_raw(msg.data, msg.height, msg.width, msg.step, msg.encoding)
+    except UnsupportedEncoding as exc:
+        raise UnsupportedEncodingError(f"{topic}: {exc}") from None
+    except FrameError as exc:
+        raise ConversionError(f"{topic}: {exc}") from None
+
+
 def array_to_image(img: np.ndarray, stamp_ns: int, frame_id: str = "") -> Image:
     """(H, W, 3) uint8 upright RGB -> sensor_msgs/Image rgb8 (step = 3 * W).
 
@@ -136,7 +168,8 @@ def _by_name(msg: JointState, topic: str, names: tuple[str, ...]) -> np.ndarray:
     index = {name: i for i, name in enumerate(msg.name)}
     missing = [n for n in names if n not in index]
     if missing:
-        raise ConversionError(f"{topic}: field 'name' lacks {missing}; expected all of {list(names)}")
+        raise ConversionError(f"{topic}: field 'name' lacks {missing}; expected all of {list(names)} "
+                              f"(the message has {list(msg.name)[:20]})")
     pos = np.frombuffer(msg.position, dtype=np.float64) if n_pos else np.zeros(0)
     out = pos[[index[n] for n in names]].astype(np.float64)
     if not np.all(np.isfinite(out)):
@@ -145,13 +178,47 @@ def _by_name(msg: JointState, topic: str, names: tuple[str, ...]) -> np.ndarray:
     return out
 
 
-def joint_state_to_arrays(msg: JointState, topic: str) -> tuple[np.ndarray, np.ndarray]:
-    """sensor_msgs/JointState -> (joint_pos (7,), gripper (2,)) float64, matched by joint name.
+def proprio_joint_names(names) -> tuple[str, ...]:
+    """Check ``proprio_joint_names``: the robot's name for each of the checkpoint's proprio joints, in the
+    checkpoint's order (7 arm joints, then 2 gripper fingers); empty = the checkpoint's own names.
 
     Raises:
-        ConversionError: a contract joint missing, position/name length mismatch, non-finite value.
+        ValueError: naming every checkpoint joint left without a robot joint (too few or empty names),
+            the surplus names, and duplicates.
     """
-    names = wire_contract().joint_names
+    own = wire_contract().joint_names
+    names = [str(n).strip() for n in (names or [])]
+    if not names:
+        return own
+    problems = []
+    missing = [own[i] for i in range(len(own)) if i >= len(names) or not names[i]]
+    if missing:
+        problems.append(f"no robot joint given for the checkpoint's {missing}")
+    if len(names) > len(own):
+        problems.append(f"{len(names) - len(own)} name(s) too many: {names[len(own):]}")
+    dup = sorted({n for n in names if n and names.count(n) > 1})
+    if dup:
+        problems.append(f"{dup} given twice (each checkpoint joint needs its own robot joint)")
+    if problems:
+        raise ValueError(f"proprio_joint_names: {'; '.join(problems)}. It lists the robot's joint name for "
+                         f"each of the checkpoint's {len(own)} proprio joints, in this order: {list(own)} "
+                         f"(got {names})")
+    return tuple(names)
+
+
+def joint_state_to_arrays(msg: JointState, topic: str,
+                          names: tuple[str, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """sensor_msgs/JointState -> (joint_pos (7,), gripper (2,)) float64, matched by joint name.
+
+    Args:
+        names: the robot's names of the checkpoint's 9 proprio joints, in its order (see
+            :func:`proprio_joint_names`); default the contract's. Other joints in ``msg`` are ignored.
+
+    Raises:
+        ConversionError: a mapped joint missing (all missing ones named), position/name length
+            mismatch, non-finite value.
+    """
+    names = wire_contract().joint_names if names is None else tuple(names)
     vals = _by_name(msg, topic, names)  # (9,)
     return vals[:JOINT_DIM].copy(), vals[JOINT_DIM:].copy()
 
