@@ -5,13 +5,26 @@ undeclared parameter(s): []"), so the node checks a request here first (:func:`r
 only hands rclpy requests it will accept. :func:`validate_parameter` checks values; :func:`bag_list`
 turns whatever a user can write for ``prompt_bags`` (``[]`` arrives untyped, as a byte array or not at
 all) into a list of paths.
+
+:data:`PARAMETERS` is the one list of them (name, default, when it may change, what it does): the node
+declares it and ``policy_node --help`` prints it. "start": fixed for the life of the process;
+"configure": read by the lifecycle's configure transition, so settable only while the node is
+unconfigured (cleanup, set, configure again); "run": settable at any time.
 """
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
+from robossm_ros.data.episode import CAMERAS
+from robossm_ros.nodes.camera import INTERPOLATIONS, check_crop_box
+
 MODES = ("realtime", "lockstep")
+TRANSPORTS = ("raw", "compressed")
+RELIABILITIES = ("best_effort", "reliable")
 CONTROL_RATE_HZ = (1.0, 1000.0)
 """Accepted control rates: below 1 Hz a robot is not being controlled (0.001 Hz used to be accepted: the
 node went silent for 1000 s); above 1 kHz no policy step fits."""
@@ -24,6 +37,78 @@ TYPE_WORDS = {
     "BYTE_ARRAY": "a byte array", "BOOL_ARRAY": "a list of bools", "INTEGER_ARRAY": "a list of integers",
     "DOUBLE_ARRAY": "a list of doubles", "STRING_ARRAY": "a list of strings",
 }
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One policy_node parameter."""
+
+    name: str
+    default: Any
+    when: str  # "start", "configure" or "run" (see the module docstring)
+    description: str
+    dynamic_typing: bool = False
+
+
+@lru_cache(maxsize=1)
+def parameters() -> tuple[ParamSpec, ...]:
+    """Every parameter of policy_node, in the order ``--help`` lists them."""
+    from robossm_ros.data.contract import load_contract
+
+    c = load_contract()
+    specs = [
+        ParamSpec("autostart", True, "start",
+                  "walk through configure and activate at start-up (a failed configure then ends the process "
+                  "with exit code 2 and the reason); false: stay unconfigured until ~/change_state"),
+        ParamSpec("checkpoint", "", "configure", "RoboSSM or ICRT checkpoint (.safetensors or its directory)"),
+        ParamSpec("device", "cpu", "configure", "torch device: cpu, cuda, cuda:N, mps"),
+        ParamSpec("mode", "realtime", "configure",
+                  "realtime (a control_rate_hz timer answers the freshest observation) or lockstep (each "
+                  "observation triple with one stamp answered once)"),
+        ParamSpec("torch_threads", 1, "configure", "torch intra-op threads (0 = torch's default)"),
+        ParamSpec("compile", False, "configure", "torch.compile the prefill scan (RoboSSM)"),
+        ParamSpec("compile_step", False, "configure", "torch.compile the control step, at configure"),
+        ParamSpec("proprio_joint_names", list(c.joint_names), "configure",
+                  "the robot's joint name for each of the checkpoint's 9 proprio joints, in the checkpoint's "
+                  "order (7 arm joints, 2 gripper fingers); other joints in joint_states are ignored"),
+        *[spec for cam in CAMERAS for spec in (
+            ParamSpec(f"{cam}.transport", "raw", "configure",
+                      f"raw: sensor_msgs/Image on camera/{cam}/image_raw (rgb8, bgr8, rgba8, bgra8); compressed: "
+                      f"sensor_msgs/CompressedImage (JPEG or PNG) on camera/{cam}/image_raw/compressed"),
+            ParamSpec(f"{cam}.reliability", "best_effort", "configure",
+                      "QoS of the camera subscription: best_effort (sensor data: matches every publisher) or "
+                      "reliable (the publisher must be reliable too; needed for raw frames larger than Fast "
+                      "DDS's 512 KB shared-memory segment, e.g. 640x480 rgb8, which best effort loses between "
+                      "processes)"),
+            ParamSpec(f"{cam}.crop_box", [0, 0, 0, 0], "configure",
+                      "[x, y, width, height] in source pixels, cropped before resizing; [0, 0, 0, 0]: the largest "
+                      "centred box with the checkpoint's aspect ratio"),
+            ParamSpec(f"{cam}.interpolation", "area", "configure",
+                      f"resize filter, one of {', '.join(INTERPOLATIONS)} (area: the mean over each pixel's "
+                      f"footprint)"))],
+        ParamSpec("prompt_bags", [], "run", "bag files, directories of bags or globs (a list of strings); "
+                  "a list extending the current one prefills only the added bags", dynamic_typing=True),
+        ParamSpec("instruction", "", "run",
+                  "task instruction for language-conditioned checkpoints (w/ lang, MTL); empty: the first "
+                  "prompt bag's"),
+        ParamSpec("gamma", 1.0, "run", "test-time beta-scaling, in (0, 1]"),
+        ParamSpec("control_rate_hz", float(c.control_rate_hz), "run", "realtime control rate, in [1, 1000] Hz"),
+        ParamSpec("max_obs_age_s", 0.5, "run", "realtime: no action from an input older than this (s)"),
+        ParamSpec("record_max_steps", 5000, "run", "cap on a live recording, in control steps"),
+        ParamSpec("diagnostics_period_s", 1.0, "run", "diagnostics period, in [0.01, 3600] s"),
+    ]
+    return tuple(specs)
+
+
+def parameter_usage(node: str = "policy_node") -> str:
+    """The parameter part of ``policy_node --help``."""
+    lines = [f"parameters of {node} (default; when it can be set):"]
+    when = {"start": "at start-up only", "configure": "while unconfigured", "run": "any time"}
+    for p in parameters():
+        default = repr(p.default) if not isinstance(p.default, bool) else str(p.default).lower()
+        lines.append(f"  {p.name} ({default}; {when[p.when]})")
+        lines += textwrap.wrap(p.description, 100, initial_indent=" " * 6, subsequent_indent=" " * 6)
+    return "\n".join(lines)
 
 
 def _number(value) -> bool:
@@ -77,6 +162,20 @@ def validate_parameter(name: str, value) -> str | None:
             bag_list(value)
         except ValueError as exc:
             return str(exc)
+    if name.endswith(".transport") and value not in TRANSPORTS:
+        return f"{name} must be one of {TRANSPORTS}, got {value!r}"
+    if name.endswith(".reliability") and value not in RELIABILITIES:
+        return f"{name} must be one of {RELIABILITIES}, got {value!r}"
+    if name.endswith(".interpolation") and value not in INTERPOLATIONS:
+        return f"{name} must be one of {INTERPOLATIONS}, got {value!r}"
+    if name.endswith(".crop_box"):
+        try:
+            check_crop_box(value)
+        except ValueError as exc:
+            return f"{name}: {exc}"
+    if name == "proprio_joint_names" and not (
+            isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)):
+        return f"proprio_joint_names must be a list of strings (joint names), got {value!r}"
     return None
 
 
@@ -86,7 +185,8 @@ def request_problem(params: Iterable[tuple[str, str, Any]], declared: Mapping[st
 
     Args:
         params: (name, type name as in rcl_interfaces/ParameterType, value) per requested parameter.
-        declared: name -> (declared type name, or None when any type is accepted; read-only).
+        declared: name -> (declared type name, or None when any type is accepted; read-only: False, True
+            (fixed at start-up) or a string saying why it cannot be changed now).
         node: the node's name, for the messages.
 
     Returns:
@@ -100,7 +200,8 @@ def request_problem(params: Iterable[tuple[str, str, Any]], declared: Mapping[st
     for name, type_name, value in params:
         want, read_only = declared[name]
         if read_only:
-            problems.append(f"{name} is read-only (fixed at start-up: restart {node} to change it)")
+            why = read_only if isinstance(read_only, str) else f"fixed at start-up: restart {node} to change it"
+            problems.append(f"{name} is read-only ({why})")
         elif want is not None and type_name != want:
             problems.append(f"{name} must be {TYPE_WORDS.get(want, want)}, got {TYPE_WORDS.get(type_name, type_name)}"
                             f" {value!r}" + (" (write 1.0, not 1)" if (want, type_name) == ("DOUBLE", "INTEGER")

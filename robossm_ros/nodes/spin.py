@@ -1,32 +1,60 @@
-"""The one ``main`` body every node executable shares: init, spin, clean shutdown (Jazzy style)."""
+"""The one ``main`` body every node executable shares: --help, init, spin, clean shutdown (Jazzy style)."""
 from __future__ import annotations
 
 import sys
+import time
+from collections.abc import Callable
 
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 from robossm_ros.nodes.launcher import default_local_discovery
 from robossm_ros.workers import die_with_parent_from_env
 
+FLUSH_S = 0.5
+"""After a node finishes itself (a lifecycle shutdown), how long it keeps spinning so that the reply to
+the request that finished it reaches the caller before the process exits."""
+
+
+def wants_help(args: list[str] | None) -> bool:
+    """``-h`` / ``--help`` among the program's own arguments (before ``--ros-args``, which are ROS's)."""
+    argv = list(sys.argv[1:] if args is None else args)
+    if "--ros-args" in argv:
+        argv = argv[: argv.index("--ros-args")]
+    return any(a in ("-h", "--help") for a in argv)
+
 
 def spin_node(make_node, name: str, args: list[str] | None = None,
-              startup_errors: tuple[type[BaseException], ...] = (ValueError,)) -> int:
+              startup_errors: tuple[type[BaseException], ...] = (ValueError,),
+              usage: Callable[[], str] | None = None) -> int:
     """Create the node with ``make_node()``, spin it until Ctrl-C / shutdown, always clean up.
 
+    ``name -h`` / ``--help`` prints ``usage()`` and returns 0 before anything starts (no DDS). ROS
+    arguments (``--ros-args -p ... --params-file ... -r ...``) are rclpy's, as under ``ros2 run``. A node
+    with a true ``finished`` attribute (a lifecycle node that reached finalized) ends the spin.
+
     Returns:
-        0 on a normal stop; 2 when start-up failed with one of ``startup_errors`` (bad parameters,
-        checkpoint or bags) or an rclpy ParameterException (a parameter of the wrong type, or unset),
-        after printing ``name: message`` to stderr.
+        0 on a normal stop (or --help); 2 when start-up failed with one of ``startup_errors`` (bad
+        parameters, checkpoint or bags) or an rclpy ParameterException (a parameter of the wrong type, or
+        unset), after printing ``name: message`` to stderr.
     """
+    if usage is not None and wants_help(args):
+        print(usage())
+        return 0
     die_with_parent_from_env()  # started by the launcher: end with the process that started us
     default_local_discovery()  # DDS on loopback unless the user set a discovery range
     rclpy.init(args=args)
     node = None
     try:
         node = make_node()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, "finished", False):
+            executor.spin_once(timeout_sec=0.5)
+        end = time.monotonic() + FLUSH_S
+        while rclpy.ok() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (*startup_errors, ParameterException) as exc:  # ParameterException: a mistyped or unset parameter

@@ -261,9 +261,10 @@ def test_bad_inputs_to_running_policy_nodes(ros_install, prompt_bags, tmp_path):
             from sensor_msgs.msg import JointState
 
             for case, send in [
-                ("bgr8 image", lambda s: L.send(0, s, encoding="bgr8")),
+                ("mono16 image (an encoding the node does not decode)", lambda s: L.send(0, s, encoding="mono16")),
                 ("image data too short", lambda s: L.send(0, s, data=b"\x00" * 7)),
-                ("16x16 image", lambda s: L.send(0, s, height=16, width=16, step=48, data=b"\x00" * 768)),
+                ("16x16 image with a step shorter than a row",
+                 lambda s: L.send(0, s, height=16, width=16, step=40, data=b"\x00" * 640)),
                 ("5 of 9 joints", lambda s: L.pubs["joint_states"].publish(
                     JointState(name=list(c.joint_names)[:5], position=[0.0] * 5))),
                 ("NaN joint", lambda s: L.send(0, s, joints=(3, float("nan")))),

@@ -1,8 +1,9 @@
 """policy_node as the installed executable against a fake robot (this test's publishers) and a bag.
 
-One node process serves the whole scenario (start-up costs a few seconds): actions stamped with the
-observation they answer; malformed messages dropped without killing the node; no action from stale
-input; live recording of a played bag into the prompt; prompt changes by parameter and service.
+One node process serves the whole scenario (start-up costs a few seconds): autostart reaches active;
+actions stamped with the observation they answer; malformed messages dropped without killing the node;
+no action from stale input; deactivate silences a realtime node and activate resumes it; live recording
+of a played bag into the prompt; prompt changes by parameter and service.
 """
 from __future__ import annotations
 
@@ -85,7 +86,7 @@ def test_policy_node_end_to_end(ros_install, tiny_checkpoint, prompt_bags, tmp_p
             # malformed messages: dropped, the node keeps serving
             names = list(c.joint_names)
             pubs["joint_states"].publish(JointState(name=names[:5], position=[0.0] * 5))
-            send(0, time.time_ns(), encoding="bgr8")
+            send(0, time.time_ns(), encoding="mono16")  # an encoding the node does not decode
             send(0, time.time_ns(), data=b"\x00" * 7)
             wait_for(lambda: int(_diag(diags).get("dropped_agentview", 0)) >= 2
                      and int(_diag(diags).get("dropped_joint_states", 0)) >= 1, 10, "dropped counts")
@@ -105,6 +106,33 @@ def test_policy_node_end_to_end(ros_install, tiny_checkpoint, prompt_bags, tmp_p
             assert not answered(stale) and len(actions) == n_before
             assert int(_diag(diags)["stale_ticks"]) > 0
             assert "no action: agentview is 5.0" in node.log_text()
+            assert "cannot use this camera: camera/agentview/image_raw: encoding 'mono16' is not supported" \
+                in node.log_text()
+
+            # lifecycle (autostart made it active): deactivate -> silence at once, activate -> actions again
+            from lifecycle_msgs.msg import Transition
+            from lifecycle_msgs.srv import ChangeState, GetState
+
+            def lifecycle(tid):
+                return t.call(ChangeState, "/policy_node/change_state",
+                              ChangeState.Request(transition=Transition(id=tid)), timeout_s=60).success
+            assert t.call(GetState, "/policy_node/get_state").current_state.label == "active"
+            assert lifecycle(Transition.TRANSITION_DEACTIVATE)
+            n_before = len(actions)
+            quiet = []
+            for k in range(20):  # 1 s of fresh observations at 20 Hz
+                quiet.append(time.time_ns())
+                send(k % 5, quiet[-1])
+                time.sleep(0.05)
+            time.sleep(0.2)
+            assert len(actions) == n_before and not answered(quiet)
+            assert lifecycle(Transition.TRANSITION_ACTIVATE)
+            fresh = []
+            for k in range(10):
+                fresh.append(time.time_ns())
+                send(k, fresh[-1])
+                time.sleep(0.05)
+            wait_for(lambda: len(answered(fresh)) >= 3, 10, "actions after activating again")
 
             # live recording: a demo bag played onto the topics becomes a prompt demo
             assert t.call(Trigger, "/policy_node/start_recording").success
