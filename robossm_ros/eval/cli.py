@@ -3,6 +3,8 @@
     robossm eval --checkpoint [LABEL=]PATH ... --bags DIR [--preset NAME | --suite S ...] --out DIR
     robossm eval --over-ros --checkpoint PATH --prompt-bags PATH ...   (sim_bridge_node + policy_node)
     robossm eval --report DIR [--preset NAME]                          (table + plot from episodes.jsonl)
+    robossm eval --grasp-report DIR                                    (where the gripper first closed, per curve)
+    robossm eval --preset libero_object_prompt_swap --checkpoint ... --bags TRAINING_BAGS   (right vs wrong prompt)
     robossm eval --offline --checkpoint [LABEL=]PATH ... --bags DIR    (prompted action error, no simulator)
 """
 from __future__ import annotations
@@ -38,8 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prompt-demos", type=_ints, help="N_test values, e.g. 1,2,4 (default: the preset's or 2)")
     p.add_argument("--dilation", type=_ints, help="time dilation alphas, e.g. 1,2,4")
     p.add_argument("--gamma", type=_floats, help="beta-scaling gammas, e.g. 0.6,1.0")
-    p.add_argument("--seeds", type=_ints, default=[0, 1, 2], help="evaluation seeds (prompt draw, init states)")
-    p.add_argument("--episodes", type=int, default=20, help="episodes per task per point (paper: 20)")
+    p.add_argument("--seeds", type=_ints, default=None,
+                   help="evaluation seeds (prompt draw, init states); default the preset's or 0,1,2")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes per task per point (default the preset's or 20, the paper's)")
     p.add_argument("--workers", type=int, default=1, help="simulator processes")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads per simulator process (default: cores / workers)")
@@ -47,6 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", help="results directory (default: results/<preset>); re-running resumes")
     p.add_argument("--report", metavar="DIR", help="only summarise DIR/episodes.jsonl")
+    p.add_argument("--grasp-report", metavar="DIR",
+                   help="only tally DIR/episodes.jsonl by where the gripper first closed (DIR/grasp.csv)")
+    p.add_argument("--init-states", metavar="RANGE",
+                   help="prompt swap: the init states episodes start from, e.g. 40-49 (less any a training "
+                   "demo of the scene used; default: those above the highest used)")
+    p.add_argument("--tasks-per-scene", type=int, default=None, metavar="K",
+                   help="prompt swap: the first K tasks of each scene (0: all; default the preset's)")
     p.add_argument("--videos", type=int, default=0, metavar="K",
                    help="write an agentview GIF of the first K episodes of each point (OUT/videos/)")
     p.add_argument("--tsne", type=int, default=0, metavar="K",
@@ -92,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     x = preset.x if preset else ("prompt_demos" if not (args.gamma or args.dilation) else
                                  ("gamma" if args.gamma else "dilation"))
     title = preset.title if preset else "evaluation"
+    if args.grasp_report:
+        out = Path(args.grasp_report)
+        return _write_grasp_report(ResultsFile(out / "episodes.jsonl").rows, out, required=True)
     out = Path(args.out or args.report or f"results/{args.preset or 'eval'}")
     if args.report:
         rows = ResultsFile(out / "episodes.jsonl").rows
@@ -118,10 +132,19 @@ def _evaluate(args, preset, out: Path):
     from robossm_ros.sim import suites
 
     suite = args.suite or (preset.suite if preset else "libero_object")
-    tasks = args.tasks or suites.list_tasks(suite, "test")
+    swap = bool(preset and preset.prompt_swap)
+    tasks = args.tasks or suites.list_tasks(suite, preset.split if preset else "test")
     ns = args.prompt_demos or (list(preset.prompt_demos) if preset else [2])
     alphas = args.dilation or (list(preset.dilation) if preset else [1])
     gammas = args.gamma or (list(preset.gamma) if preset else [1.0])
+    args.seeds = args.seeds or (list(preset.seeds) if preset and preset.seeds else [0, 1, 2])
+    if args.episodes is None:
+        args.episodes = preset.episodes if preset and preset.episodes else 20
+    if swap:
+        return _evaluate_swap(args, preset, out, suite, tasks, ns, alphas, gammas)
+    if args.init_states or args.tasks_per_scene is not None:
+        raise ValueError("--init-states and --tasks-per-scene belong to the prompt swap "
+                         "(--preset libero_object_prompt_swap)")
     points = []
     for label, ckpt in _checkpoints(args.checkpoint):
         info = read_checkpoint_info(ckpt)
@@ -148,6 +171,76 @@ def _evaluate(args, preset, out: Path):
                     videos=args.videos, tsne=args.tsne or (preset.tsne if preset else 0))
 
 
+def _evaluate_swap(args, preset, out: Path, suite: str, tasks: list[str], ns, alphas, gammas):
+    """The prompt swap (robossm_ros/eval/swap.py): each task with its own and a same-scene task's prompt."""
+    from robossm_ros.eval import swap as S
+    from robossm_ros.eval.runner import bags_by_task, evaluate
+    from robossm_ros.models.checkpoint import load_policy
+    from robossm_ros.sim import suites
+
+    k = preset.tasks_per_scene if args.tasks_per_scene is None else args.tasks_per_scene
+    scene_tasks = suites.list_tasks(suite, "train")
+    if not args.tasks or args.tasks_per_scene is not None:  # --tasks alone: exactly those
+        tasks = S.per_scene(tasks, k)
+    pairs = S.swap_pairs(tasks, scene_tasks)
+    init_range = S.parse_ranges(args.init_states) if args.init_states else None
+    ckpts = _checkpoints(args.checkpoint)
+    for _, ckpt in ckpts:
+        load_policy(ckpt)  # every checkpoint's weights up front: a bad one fails here, naming it
+    points = S.swap_points(ckpts, suite, pairs, ns, alphas, gammas, args.seeds)
+    index = bags_by_task(args.bags)
+    plan = S.plan_swap(points, index, args.episodes, init_range)
+    inits = {}
+    for point, _, init, _ in plan:
+        inits.setdefault(point.task, []).append(init)
+    res_path = out / "episodes.jsonl"
+    out.mkdir(parents=True, exist_ok=True)
+    _warn_used_inits(res_path, index)
+    (out / "config.json").write_text(json.dumps(
+        vars(args) | {"suite": suite, "tasks": tasks, "pairs": pairs, "prompt_demos": ns,
+                      "episode_init_states": {t: sorted(set(v)) for t, v in inits.items()}}, indent=1, default=str))
+    partial = preset.partial_credit or suites.get_suite(suite).partial_credit
+    return evaluate(points, args.bags, res_path, episodes=args.episodes, workers=args.workers,
+                    threads=args.threads, device=args.device, max_steps=args.max_steps, partial_credit=partial,
+                    videos=args.videos, tsne=args.tsne or preset.tsne, plan=plan)
+
+
+def _warn_used_inits(path: Path, index: dict) -> None:
+    """A resumed prompt swap whose earlier episodes started from init states demos generated since use."""
+    from robossm_ros.eval.protocol import ResultsFile
+    from robossm_ros.eval.swap import scene_of, scene_used_inits
+
+    if not path.is_file():
+        return
+    used: dict[str, set[int]] = {}
+    bad = set()
+    for r in ResultsFile(path).rows:
+        scene = scene_of(r["task"])
+        if scene not in used:
+            used[scene] = scene_used_inits(index, scene)
+        if r.get("init_state") in used[scene]:
+            bad.add((r["task"], r["init_state"]))
+    if bad:
+        print(f"robossm eval: warning: {len(bad)} (task, init state) pairs in {path} are now used by training "
+              f"demonstrations of their scene (demos generated since?): {sorted(bad)[:5]}", file=sys.stderr)
+
+
+def _write_grasp_report(rows: list[dict], out: Path, required: bool = False) -> int:
+    """OUT/grasp.csv: per curve and prompt size, the failed and all episodes by where the gripper first
+    closed (robossm_ros/eval/grasp.py)."""
+    from robossm_ros.eval import grasp
+
+    if not any("grasp" in r for r in rows):
+        if required:
+            print(f"robossm eval: no episode in {out}/episodes.jsonl has a grasp record", file=sys.stderr)
+            return 1
+        return 0
+    table = grasp.write_tally(rows, out / "grasp.csv")
+    print(grasp.format_tally(table))
+    print(f"wrote {out}/grasp.csv")
+    return 0
+
+
 def _write_report(rows: list[dict], x: str, title: str, out: Path) -> int:
     from robossm_ros.eval import report
 
@@ -159,4 +252,5 @@ def _write_report(rows: list[dict], x: str, title: str, out: Path) -> int:
     report.write_csv(summary, out / "summary.csv")
     report.plot(summary, x, title, out / "plot.png")
     print(f"wrote {out}/summary.csv, {out}/plot.png ({len(rows)} episodes in {out}/episodes.jsonl)")
+    _write_grasp_report(rows, out)
     return 0

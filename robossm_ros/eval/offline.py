@@ -10,6 +10,18 @@ success. Queries are left out of their own prompts (leave-one-out), so N is at m
 
     robossm eval --offline --checkpoint robossm=CKPT --checkpoint icrt=CKPT --bags DIR \\
         --prompt-demos 1,2,4,8,16,31 --queries 4 --out results/libero_object_offline
+
+``--other-prompt scene`` asks the same question inside the training scenes of a suite with several
+tasks per scene (``libero_object_ambiguous``): the control prompt is N demonstrations of *another task
+of the query's scene* (the next one of its scene, as in the prompt swap, robossm_ros/eval/swap.py),
+so the two prompts start from the same kind of scene and differ only in the object taken. Where the two
+tasks have demonstrations from enough common init states, both prompts are drawn from the same init
+states (never the query's own): the very same scenes, another target. Queries should be demos the
+checkpoint was not trained on: ``--query-init-states 12-19`` picks them among the bags from those
+init states (e.g. demos generated after training on init states 0-11).
+
+    robossm eval --offline --other-prompt scene --suite libero_object_ambiguous --checkpoint robossm=CKPT \\
+        --bags TRAINING_BAGS --query-init-states 12-19 --prompt-demos 1,2,4 --queries 2
 """
 from __future__ import annotations
 
@@ -47,24 +59,70 @@ def draw(pool: list[Path], n: int, exclude: Path | None, *key) -> list[Path]:
     return [cands[i] for i in sorted(rng.choice(len(cands), size=n, replace=False))]
 
 
+def draw_paired(index: dict, task: str, other: str, n: int, query: Path, *key) -> tuple[list[Path], list[Path]]:
+    """N bags of ``task`` and N of ``other`` for ``query`` (a bag of ``task``): from the same N init
+    states (common to both, never the query's) where there are enough, else each drawn on its own
+    (still leaving out the query and every bag of its init state). ``index``: runner.bags_by_task.
+
+    Raises:
+        ValueError: a task has fewer than N bags besides the query's init state.
+    """
+    q_init = index[task][1].get(query, -1)
+    pools = {t: [b for b in index[t][0] if b != query and (q_init < 0 or index[t][1][b] != q_init)]
+             for t in (task, other)}
+    inits = {t: {index[t][1][b]: b for b in reversed(pools[t]) if index[t][1][b] >= 0} for t in (task, other)}
+    common = sorted(set(inits[task]) & set(inits[other]))
+    if len(common) >= n:
+        rng = np.random.default_rng(_seed(*key, "paired"))
+        chosen = sorted(common[i] for i in rng.choice(len(common), size=n, replace=False))
+        return [inits[task][i] for i in chosen], [inits[other][i] for i in chosen]
+    return (draw(pools[task], n, None, task, *key[1:]), draw(pools[other], n, None, other, *key[1:]))
+
+
 def offline_sweep(checkpoints: list[tuple[str, str]], bag_root: str | Path, tasks: list[str],
-                  prompt_demos: list[int], queries: int, seed: int = 0, quiet: bool = False) -> list[dict]:
+                  prompt_demos: list[int], queries: int, seed: int = 0, quiet: bool = False,
+                  other_prompt: str = "task", query_inits: list[int] | None = None,
+                  skip_missing: bool = False) -> list[dict]:
     """One row per (model, query task, prompt task, N, query bag): {"l1", ...}.
+
+    Args:
+        other_prompt: ``"task"``: the control prompt is the next task of ``tasks`` (the unseen-task
+            comparison); ``"scene"``: the next task of the query's scene among ``tasks`` (rows then
+            also name ``other_task`` and the query's init state).
+        query_inits: draw the queries among the bags from these init states only (held-out demos).
+        skip_missing: ``"scene"`` mode: leave out (with a note) tasks without bags or without another
+            task of their scene, instead of failing.
 
     Raises:
         ValueError: a task with no bags, fewer than ``queries`` + N bags, or fewer than two tasks.
     """
     from robossm_ros.data.bagio import read_episode
-    from robossm_ros.eval.runner import task_bags
+    from robossm_ros.eval.runner import bags_by_task
     from robossm_ros.models.checkpoint import checkpoint_digest, load_policy
 
-    if len(tasks) < 2:
+    if other_prompt not in ("task", "scene"):
+        raise ValueError(f"other_prompt must be 'task' or 'scene', got {other_prompt!r}")
+    index = bags_by_task(bag_root)
+    scene_mode = other_prompt == "scene"
+    if scene_mode:
+        if skip_missing:  # too few (held-out) bags to draw the queries from counts as missing
+            index_q = {t: v for t, v in index.items() if sum(
+                query_inits is None or i in set(query_inits) for i in v[1].values()) >= queries}
+        tasks, partner = _scene_partners(tasks, index_q if skip_missing else index, skip_missing, quiet)
+    elif len(tasks) < 2:
         raise ValueError(f"--offline needs at least two tasks (the other task's prompt is the control), got {tasks}")
-    pools = {t: task_bags(bag_root, t)[0] for t in tasks}
+    else:
+        partner = {t: tasks[(tasks.index(t) + 1) % len(tasks)] for t in tasks}
+    pools = {t: index.get(t, ([], {}))[0] for t in tasks}
+    candidates = {t: [b for b in pool if query_inits is None or index[t][1][b] in set(query_inits)]
+                  for t, pool in pools.items()}
     for t, pool in pools.items():
         if len(pool) < queries:
             raise ValueError(f"task {t!r}: {len(pool)} demonstration bags under {bag_root}, {queries} queries "
                              "requested")
+        if len(candidates[t]) < queries:
+            raise ValueError(f"task {t!r}: {len(candidates[t])} demonstration bags from the query init states "
+                             f"{_span(query_inits)} under {bag_root}, {queries} queries requested")
     cache: dict[Path, object] = {}
 
     def episode(path: Path):
@@ -79,17 +137,23 @@ def offline_sweep(checkpoints: list[tuple[str, str]], bag_root: str | Path, task
         size = policy.config.encoder.image_size
         for task in tasks:
             rng = np.random.default_rng(_seed(task, seed, "queries"))
-            picked = [pools[task][i] for i in sorted(rng.choice(len(pools[task]), size=queries, replace=False))]
-            other = tasks[(tasks.index(task) + 1) % len(tasks)]
+            cands = candidates[task]
+            picked = [cands[i] for i in sorted(rng.choice(len(cands), size=queries, replace=False))]
+            other = partner[task]
             for q in picked:
                 query = episode(q)
                 if query.image_size != (size, size):
                     raise ValueError(f"{q}: images are {query.image_size[0]}x{query.image_size[1]}, {label} "
                                      f"expects {size}x{size}")
                 for n in prompt_demos:
+                    if scene_mode:
+                        prompts = dict(zip((task, other), draw_paired(
+                            index, task, other, n, q, task, seed, "offline-scene", q.name, n)))
+                    else:
+                        prompts = {pt: draw(pools[pt], n, q if pt == task else None, pt, seed, "offline", q.name, n)
+                                   for pt in (task, other)}
                     for prompt_task in (task, other):
-                        bags = draw(pools[prompt_task], n, q if prompt_task == task else None,
-                                    prompt_task, seed, "offline", q.name, n)
+                        bags = prompts[prompt_task]
                         t0 = time.perf_counter()
                         l1 = query_l1(policy, [episode(b) for b in bags], query)
                         rows.append({"model": label, "checkpoint_sha256": digest, "task": task,
@@ -97,11 +161,43 @@ def offline_sweep(checkpoints: list[tuple[str, str]], bag_root: str | Path, task
                                      "prompt_demos": n, "seed": seed, "query_bag": q.name,
                                      "query_steps": len(query), "l1": round(l1, 5),
                                      "seconds": round(time.perf_counter() - t0, 2)})
+                        if scene_mode:  # which task the control was, and the query's scene
+                            rows[-1].update(other_task=other, query_init=index[task][1][q],
+                                            prompt_inits=" ".join(str(index[prompt_task][1][b]) for b in bags))
                         if not quiet:
                             r = rows[-1]
                             print(f"{label:<10} {task[:40]:<40} N={n:<3} {r['prompt_task']:<5} prompt  "
                                   f"L1 {l1:.4f}  ({r['seconds']:.1f} s)", flush=True)
     return rows
+
+
+def _span(inits: list[int] | None) -> str:
+    if not inits:
+        return "(all)"
+    return f"{min(inits)}-{max(inits)}" if list(inits) == list(range(min(inits), max(inits) + 1)) else \
+        ",".join(map(str, inits))
+
+
+def _scene_partners(tasks: list[str], index: dict, skip_missing: bool, quiet: bool) -> tuple[list[str], dict]:
+    """The tasks kept for the same-scene control and each one's other task (swap.swap_pairs' rule)."""
+    from robossm_ros.eval.swap import scene_groups, scene_of, swap_pairs
+
+    kept = [t for t in tasks if t in index]
+    missing = [t for t in tasks if t not in index]
+    if missing and not skip_missing:
+        raise ValueError(f"task {missing[0]!r}: 0 demonstration bags under the bag root")
+    groups = scene_groups(kept)
+    alone = [t for t in kept if len(groups[scene_of(t)]) < 2]
+    if alone and not skip_missing:
+        raise ValueError(f"task {alone[0]!r}: no other task of its scene among the tasks with bags (the "
+                         f"same-scene control needs two tasks per scene, e.g. --suite libero_object_ambiguous)")
+    kept = [t for t in kept if t not in alone]
+    if not quiet and (missing or alone):
+        print(f"offline, same-scene control: left out {len(missing)} tasks without (enough) bags and "
+              f"{len(alone)} alone in their scene", flush=True)
+    if not kept:
+        raise ValueError("--other-prompt scene: no scene has two tasks with demonstration bags")
+    return kept, dict(swap_pairs(kept, kept))
 
 
 def summarize(rows: list[dict]) -> list[dict]:
@@ -182,6 +278,12 @@ def report(out: Path, title: str) -> list[dict]:
     return summary
 
 
+def _title(suite: str, other_prompt: str) -> str:
+    if other_prompt == "scene":
+        return f"query action L1 after N prompt demos ({suite}, training scenes; control: same-scene task)"
+    return f"query action L1 after N prompt demos ({suite}, unseen tasks)"
+
+
 def main(argv: list[str] | None = None) -> int:
     from robossm_ros.eval.cli import _checkpoints, _ints
     from robossm_ros.sim import suites
@@ -193,16 +295,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tasks", nargs="+", help="tasks (default: the suite's test split)")
     p.add_argument("--prompt-demos", type=_ints, default=[1, 2, 4, 8, 16, 31])
     p.add_argument("--queries", type=int, default=4, help="held-out query demonstrations per task")
+    p.add_argument("--other-prompt", choices=("task", "scene"), default="task",
+                   help="the control prompt: another (unseen) task's (default), or another task's OF THE SAME "
+                   "SCENE (training scenes of e.g. libero_object_ambiguous; tasks default to the suite's "
+                   "training tasks with bags)")
+    p.add_argument("--query-init-states", metavar="RANGE",
+                   help="draw the queries among the bags from these init states, e.g. 12-19 (demos the "
+                   "checkpoint was not trained on)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
-    p.add_argument("--out", default="results/libero_object_offline")
+    p.add_argument("--out", default=None, help="results directory (default results/libero_object_offline, "
+                   "with --other-prompt scene results/libero_object_offline_same_scene)")
     p.add_argument("--report", metavar="DIR", help="only summarise DIR/queries.csv")
     args = p.parse_args(argv)
-    title = f"query action L1 after N prompt demos ({args.suite}, unseen tasks)"
+    title = _title(args.suite, args.other_prompt)
     if args.report:
         if not (Path(args.report) / "queries.csv").is_file():
             print(f"robossm eval --offline: no {Path(args.report) / 'queries.csv'}", file=sys.stderr)
             return 1
+        cfg = Path(args.report) / "config.json"
+        if cfg.is_file():  # the title of the run it summarises
+            saved = json.loads(cfg.read_text())
+            title = _title(saved.get("suite", args.suite), saved.get("other_prompt", "task"))
         report(Path(args.report), title)
         return 0
     if not args.checkpoint or not args.bags:
@@ -211,13 +325,22 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    tasks = args.tasks or suites.list_tasks(args.suite, "test")
-    out = Path(args.out)
+    scene = args.other_prompt == "scene"
+    out = Path(args.out or ("results/libero_object_offline_same_scene" if scene else "results/libero_object_offline"))
     try:
+        tasks = args.tasks or suites.list_tasks(args.suite, "train" if scene else "test")
+        query_inits = None
+        if args.query_init_states:
+            from robossm_ros.eval.swap import parse_ranges
+
+            query_inits = parse_ranges(args.query_init_states)
         rows = offline_sweep(_checkpoints(args.checkpoint), args.bags, tasks, args.prompt_demos, args.queries,
-                             args.seed)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"robossm eval --offline: {exc}", file=sys.stderr)
+                             args.seed, other_prompt=args.other_prompt, query_inits=query_inits,
+                             skip_missing=scene and not args.tasks)
+        tasks = list(dict.fromkeys(r["task"] for r in rows)) or tasks
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"robossm eval --offline: {msg}", file=sys.stderr)
         return 1
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(vars(args) | {"tasks": tasks}, indent=1) + "\n")

@@ -4,7 +4,9 @@ A preset fixes the suite, the grid of prompt sizes / time dilations / gammas and
 plot's x axis. The checkpoints are the caller's (``--checkpoint LABEL=PATH``, one per curve): e.g.
 ``robossm=runs/robossm_n2/last icrt=runs/icrt_n2/last`` for the N_test sweep, or one checkpoint per
 N_train for the N_train sweep (labels like ``robossm@2``). Every preset writes episodes.jsonl,
-summary.csv and plot.png under results/<preset>/.
+summary.csv, grasp.csv (where the gripper first closed, robossm_ros/eval/grasp.py) and plot.png under
+results/<preset>/. The prompt swap (``libero_object_prompt_swap``, robossm_ros/eval/swap.py) runs
+training scenes instead of unseen tasks, its --bags being the training bags.
 """
 from __future__ import annotations
 
@@ -23,6 +25,11 @@ class Preset:
         partial_credit: score = fraction of goal predicates achieved (LIBERO-Long).
         match_train: N_test = the checkpoint's own N_train (in-distribution, Fig. 7).
         tsne: latent t-SNE plots (prompt vs. rollout) of the first this-many episodes of each point.
+        split: the suite's split evaluated (test: unseen tasks; train: the prompt swap's seen scenes).
+        prompt_swap: every task run with its own and with another task's prompt from the same scene
+            (robossm_ros/eval/swap.py); curves ``<label>_right`` / ``<label>_wrong``.
+        tasks_per_scene: evaluate the first this-many tasks of each scene (0: all), prompt swap only.
+        episodes, seeds: defaults of --episodes / --seeds (None: 20 and 0,1,2, the paper's).
     """
 
     suite: str
@@ -35,6 +42,11 @@ class Preset:
     match_train: bool = False
     tsne: int = 0
     notes: str = ""
+    split: str = "test"
+    prompt_swap: bool = False
+    tasks_per_scene: int = 0
+    episodes: int | None = None
+    seeds: tuple[int, ...] | None = None
 
 
 PRESETS: dict[str, Preset] = {
@@ -61,6 +73,12 @@ PRESETS: dict[str, Preset] = {
     "libero_object_mtl": Preset(
         "libero_object", "label", "Table II: ICIL vs multi-task (MTL) with and without language",
         prompt_demos=(4,), notes="MTL checkpoints use no prompt; N_test applies to ICIL checkpoints only"),
+    "libero_object_prompt_swap": Preset(
+        "libero_object_ambiguous", "prompt_demos",
+        "Prompt swap: a training scene with its own task's vs another task's prompt (LIBERO-Object scenes)",
+        prompt_demos=(2,), split="train", prompt_swap=True, tasks_per_scene=2, episodes=10, seeds=(0,),
+        notes="--bags is the TRAINING bag root (prompts are training demos of the right / wrong task); "
+              "episodes start from init states no demo of the scene used"),
     "libero_long": Preset(
         "libero_long", "label", "Table I: LIBERO-Long with partial credit (0.5 per object placed)",
         prompt_demos=(4,), partial_credit=True),

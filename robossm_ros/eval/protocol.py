@@ -28,9 +28,18 @@ class Point:
     dilation: int = 1  # time dilation alpha: each prompt frame repeated alpha times
     gamma: float = 1.0  # test-time beta-scaling
     seed: int = 0
+    prompt_task: str = ""  # whose demonstrations the prompt is ("": the point's own task; prompt swap)
+
+    def fields(self) -> dict:
+        """The point as a dict; ``prompt_task`` only when set, so the points (and results files) of
+        evaluations without a prompt swap keep the keys they always had."""
+        d = asdict(self)
+        if not d["prompt_task"]:
+            del d["prompt_task"]
+        return d
 
     def key(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        return json.dumps(self.fields(), sort_keys=True)
 
 
 def _seed(*parts) -> list[int]:
@@ -92,7 +101,7 @@ class ResultsFile:
     def append(self, point: Point, episode: int, outcome: dict, extra: dict) -> None:
         from robossm_ros.jsonl import append_jsonl
 
-        row = {"point": point.key(), "episode": episode, **asdict(point), **outcome, **extra}
+        row = {"point": point.key(), "episode": episode, **point.fields(), **outcome, **extra}
         append_jsonl(self.path, row)
         self.rows.append(row)
         self.done.add((point.key(), episode))

@@ -38,11 +38,17 @@ def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float =
         trace: if a list, every policy input (see :func:`policy_obs`) is appended to it (latent plots).
 
     Returns:
-        {"init_state": i, "success": bool, "steps": int, "score": float, "wall_s": float}
+        {"init_state": i, "success": bool, "steps": int, "score": float, "wall_s": float, "grasp": dict}
+        where ``grasp`` says where the gripper was first commanded to close and which object was
+        nearest (:mod:`robossm_ros.eval.grasp`, from privileged state the policy never sees; absent
+        for an env without LIBERO's goal).
     """
+    from robossm_ros.eval.grasp import GraspRecorder
+
     t0 = time.perf_counter()
     state = prompt_state.clone()
     obs = env.reset(init_state_index)
+    grasp = GraspRecorder(env)
     success, steps = False, 0
     if frames is not None:
         frames.append(obs["agentview"])
@@ -51,7 +57,9 @@ def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float =
         if trace is not None:
             trace.append(inp)
         action, state = policy.step(inp, state, gamma=gamma)
-        obs, done, success = env.step(clip_action(action))
+        action = clip_action(action)
+        grasp.observe(steps, obs, action)
+        obs, done, success = env.step(action)
         if frames is not None:
             frames.append(obs["agentview"])
         if done:
@@ -61,5 +69,8 @@ def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float =
         score = float(np.mean(progress)) if progress else float(success)
     else:
         score = float(success)
-    return {"init_state": int(init_state_index), "success": bool(success), "steps": int(steps),
-            "score": score, "wall_s": round(time.perf_counter() - t0, 2)}
+    out = {"init_state": int(init_state_index), "success": bool(success), "steps": int(steps),
+           "score": score, "wall_s": round(time.perf_counter() - t0, 2)}
+    if (g := grasp.result()) is not None:
+        out["grasp"] = g
+    return out

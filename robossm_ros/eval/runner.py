@@ -7,6 +7,7 @@ from its last finished episode.
 """
 from __future__ import annotations
 
+import functools
 import multiprocessing as mp
 import os
 from pathlib import Path
@@ -21,18 +22,24 @@ _W: dict = {}  # per-worker caches
 ROUND = 5  # episodes per point per round of the job order (see evaluate)
 
 
-def task_bags(bag_root: str | Path, task: str) -> tuple[list[Path], dict[Path, int]]:
-    """The bags of one task under ``bag_root`` (sorted) and the init state each came from."""
+def bags_by_task(bag_root: str | Path) -> dict[str, tuple[list[Path], dict[Path, int]]]:
+    """Every bag under ``bag_root`` by task (its demo_info's, else its directory's name): the task's
+    bags (sorted) and the init state each came from (-1 when unknown). One pass over the bags."""
     from robossm_ros.data import bagio
 
-    pool, init_of = [], {}
+    out: dict[str, tuple[list[Path], dict[Path, int]]] = {}
     for bag in bagio.find_bags(bag_root):
         info = bagio.summarize_bag(bag).info
         name = info.task if info and info.task else bag.parent.name
-        if name == task:
-            pool.append(bag)
-            init_of[bag] = info.init_state_index if info else -1
-    return pool, init_of
+        pool, init_of = out.setdefault(name, ([], {}))
+        pool.append(bag)
+        init_of[bag] = info.init_state_index if info else -1
+    return out
+
+
+def task_bags(bag_root: str | Path, task: str) -> tuple[list[Path], dict[Path, int]]:
+    """The bags of one task under ``bag_root`` (sorted) and the init state each came from."""
+    return bags_by_task(bag_root).get(task, ([], {}))
 
 
 def in_rounds(jobs: list[tuple], points: list[Point], round_size: int | None = None) -> list[tuple]:
@@ -43,6 +50,14 @@ def in_rounds(jobs: list[tuple], points: list[Point], round_size: int | None = N
     size = round_size or ROUND
     order = {pt: k for k, pt in enumerate(dict.fromkeys(points))}
     return sorted(jobs, key=lambda j: (j[1] // size, j[0].task, order[j[0]], j[1]))
+
+
+@functools.lru_cache(maxsize=4096)
+def _init_of_bag(path: str) -> int:
+    from robossm_ros.data import bagio
+
+    info = bagio.summarize_bag(path).info
+    return int(info.init_state_index) if info else -1
 
 
 def _policy(checkpoint: str, device: str):
@@ -73,10 +88,10 @@ def _prompt_state(point: Point, prompt_bags: list[str], device: str):
         policy = _policy(point.checkpoint, device)
         episodes = [bagio.read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
         language = None
-        if policy.config.use_language:  # the `w/ lang` and MTL variants: the task's instruction
+        if policy.config.use_language:  # the `w/ lang` and MTL variants: the prompt task's instruction
             from robossm_ros.models.language import embed
 
-            language = embed([language_of(point.suite, point.task)])[0]
+            language = embed([language_of(point.suite, point.prompt_task or point.task)])[0]
         _W[key] = policy.prefill(episodes, gamma=point.gamma, time_dilation=point.dilation, language=language)
     return _W[key]
 
@@ -106,7 +121,7 @@ def _job(args) -> tuple[int, dict]:
     trace = [] if media.get("tsne") else None
     outcome = run_episode(env, policy, state, init_state, gamma=point.gamma, partial_credit=partial,
                           frames=frames, trace=trace)
-    stem = f"{point.model}_{point.task[:40]}_n{point.prompt_demos}_a{point.dilation}_g{point.gamma}_s{point.seed}_e{episode}"
+    stem = f"{point.model}_{_task_stem(point.task)}_n{point.prompt_demos}_a{point.dilation}_g{point.gamma}_s{point.seed}_e{episode}"
     if frames:
         from robossm_ros.eval.video import write_video
 
@@ -114,6 +129,18 @@ def _job(args) -> tuple[int, dict]:
     if trace:
         outcome["tsne"] = str(_tsne(policy, point, prompt_bags, trace, Path(media["dir"]) / "tsne" / f"{stem}.png"))
     return job_id, outcome
+
+
+def _task_stem(task: str) -> str:
+    """A file-name stem of a task: its first 40 characters, or for a scene task (whose first 40
+    characters several tasks share) the scene and the item, e.g. ``KETCHUP_milk``."""
+    from robossm_ros.sim.scene_tasks import parse_scene_task
+
+    derived = parse_scene_task(task)
+    if derived is None:
+        return task[:40]
+    scene = derived.base_task[len("pick_up_the_"):-len("_and_place_it_in_the_basket")]
+    return f"{scene.upper()}_{derived.target.removesuffix('_1')}"
 
 
 def _tsne(policy, point: Point, prompt_bags: list[str], trace: list[dict], path: Path) -> Path:
@@ -126,20 +153,40 @@ def _tsne(policy, point: Point, prompt_bags: list[str], trace: list[dict], path:
     if policy.config.use_language:
         from robossm_ros.models.language import embed
 
-        language = embed([language_of(point.suite, point.task)])[0]
+        language = embed([language_of(point.suite, point.prompt_task or point.task)])[0]
     feats, seg = trajectory_features(policy, prompt, rollout, language)
     return tsne_plot(feats, seg, path, f"{point.model}: {point.task} (N_test={point.prompt_demos})")
 
 
+def plan_jobs(points: list[Point], bag_root: str | Path, episodes: int) -> list[tuple[Point, int, int, list[str]]]:
+    """The episodes of the test-task protocol: ``(point, episode, init state, prompt bags)`` for each
+    point's ``episodes`` episodes (see :mod:`robossm_ros.eval.protocol`)."""
+    from robossm_ros.sim.libero_env import LiberoEnv
+
+    index = bags_by_task(bag_root)
+    jobs = []
+    for point in points:
+        pool, init_of = index.get(point.task, ([], {}))
+        prompt = select_prompt(pool, init_of, point)
+        n_init = LiberoEnv(point.suite, point.task, cameras=False).n_init_states  # builds no simulator
+        inits = select_init_states(n_init, set(init_of.values()) - {-1}, episodes, point)
+        jobs += [(point, e, init, [str(p) for p in prompt]) for e, init in enumerate(inits)]
+    return jobs
+
+
 def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, episodes: int = 20,
              workers: int = 1, threads: int | None = None, device: str = "cpu", max_steps: int | None = None,
-             partial_credit: bool = False, quiet: bool = False, videos: int = 0, tsne: int = 0) -> ResultsFile:
+             partial_credit: bool = False, quiet: bool = False, videos: int = 0, tsne: int = 0,
+             plan: list[tuple[Point, int, int, list[str]]] | None = None) -> ResultsFile:
     """Evaluate every point for ``episodes`` episodes; skip episodes already in ``results``.
 
     Args:
         points: what to evaluate.
         bag_root: directory holding the test tasks' demonstration bags (the prompt pool).
         results: JSON-lines results file (appended).
+        plan: the episodes, ``(point, episode, init state, prompt bags)``, when another protocol chose
+            them (the prompt swap: :func:`robossm_ros.eval.swap.plan_swap`); default
+            :func:`plan_jobs` (``bag_root``, ``episodes``).
         workers: simulator processes (2 on this machine roughly halves the time).
         threads: torch threads per process; default the cores shared out over the workers.
         max_steps: episode limit; default the suite's.
@@ -150,25 +197,21 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
     Returns:
         the results file with every episode of every point.
     """
+    from robossm_ros.eval.swap import target_of
     from robossm_ros.models.checkpoint import checkpoint_digest, read_checkpoint_info
-    from robossm_ros.sim.libero_env import LiberoEnv
 
     if threads is not None and threads < 1:
         raise ValueError(f"--threads must be at least 1, got {threads}")
     res = ResultsFile(results)
-    jobs, pools = [], {}
-    for point in points:
-        if point.task not in pools:
-            pools[point.task] = task_bags(bag_root, point.task)
-        pool, init_of = pools[point.task]
-        prompt = select_prompt(pool, init_of, point)
-        n_init = LiberoEnv(point.suite, point.task, cameras=False).n_init_states  # builds no simulator
-        inits = select_init_states(n_init, set(init_of.values()) - {-1},
-                                   episodes, point)
-        image_size = read_checkpoint_info(point.checkpoint)["config"]["encoder"]["image_size"]
-        for e, init in enumerate(inits):
-            if not res.has(point, e):
-                jobs.append((point, e, init, [str(p) for p in prompt], image_size))
+    if plan is None:
+        plan = plan_jobs(points, bag_root, episodes)
+    sizes: dict[str, int] = {}
+    jobs = []
+    for point, e, init, prompt in plan:
+        if point.checkpoint not in sizes:
+            sizes[point.checkpoint] = read_checkpoint_info(point.checkpoint)["config"]["encoder"]["image_size"]
+        if not res.has(point, e):
+            jobs.append((point, e, init, list(prompt), sizes[point.checkpoint]))
     if not jobs:
         return res
     jobs = in_rounds(jobs, points)
@@ -186,8 +229,12 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         point, e, _, prompt, _ = jobs[job_id]
         if point.checkpoint not in ckpt_hash:
             ckpt_hash[point.checkpoint] = checkpoint_digest(point.checkpoint)[:16]
-        res.append(point, e, outcome, {"checkpoint_sha256": ckpt_hash[point.checkpoint],
-                                       "prompt_bags": [Path(p).name for p in prompt]})
+        extra = {"checkpoint_sha256": ckpt_hash[point.checkpoint], "prompt_bags": [Path(p).name for p in prompt]}
+        if point.prompt_task:  # a prompt swap: whose demonstrations the prompt was, and that task's object
+            extra.update(prompt="right" if point.prompt_task == point.task else "wrong",
+                         prompt_target=target_of(point.prompt_task),
+                         prompt_inits=[_init_of_bag(p) for p in prompt])
+        res.append(point, e, outcome, extra)
         bar.update(1)
         bar.set_postfix(success=f"{np.mean([r['success'] for r in res.rows]):.2f}")
 
