@@ -66,6 +66,36 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 OUTCOMES = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+PARAMETERS = (  # name, default, what it does (declared in this order; listed by --help)
+    ("suite", "libero_object", "task suite (suites.yaml) or LIBERO benchmark name"),
+    ("task", "", "LIBERO task name; '' = the suite's first test task"),
+    ("init_state", 0, "LIBERO init state of the next episode"),
+    ("max_steps", 0, "episode limit; 0 = the suite's"),
+    ("image_size", 64, "camera resolution (square), in [8, 1024]"),
+    ("seed", 0, "simulator reset seed"),
+    ("mode", "realtime", "realtime (step at control_rate_hz) or lockstep (one step per answering action)"),
+    ("control_rate_hz", convert.wire_contract().control_rate_hz, "realtime step rate"),
+    ("resend_s", 1.0, "lockstep: re-publish the observation if nothing answered it within this (s)"),
+    ("autostart", True, "begin an episode at start-up"),
+    ("auto_advance", False, "begin the next episode (init_state + 1) when one ends"),
+    ("policy_reset_service", "", "std_srvs/Trigger called before each episode's first observation "
+                                 "(e.g. /policy_node/reset); '' = none"),
+    ("policy_reset_timeout_s", 30.0, "how long to wait for that service"),
+)
+
+
+def usage() -> str:
+    """``sim_bridge_node --help``."""
+    import textwrap
+
+    lines = ["usage: sim_bridge_node [-h] [--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r FROM:=TO] ...]",
+             "", (__doc__ or "").strip(), "", "parameters (default):"]
+    for name, default, what in PARAMETERS:
+        lines.append(f"  {name} ({default!r})")
+        lines += textwrap.wrap(what, 100, initial_indent=" " * 6, subsequent_indent=" " * 6)
+    return "\n".join(lines) + "\n"
+
+
 def _validate(params) -> str | None:
     """Reason a parameter update is rejected, or None."""
     for p in params:
@@ -88,19 +118,8 @@ class SimBridgeNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("sim_bridge_node", **kwargs)
-        self.declare_parameter("suite", "libero_object")
-        self.declare_parameter("task", "")  # "" = the suite's first test task
-        self.declare_parameter("init_state", 0)
-        self.declare_parameter("max_steps", 0)  # 0 = the suite's limit
-        self.declare_parameter("image_size", 64)
-        self.declare_parameter("seed", 0)
-        self.declare_parameter("mode", "realtime")
-        self.declare_parameter("control_rate_hz", convert.wire_contract().control_rate_hz)
-        self.declare_parameter("resend_s", 1.0)
-        self.declare_parameter("autostart", True)
-        self.declare_parameter("auto_advance", False)
-        self.declare_parameter("policy_reset_service", "")  # e.g. "policy_node/reset"; "" = none
-        self.declare_parameter("policy_reset_timeout_s", 30.0)
+        for name, default, _ in PARAMETERS:
+            self.declare_parameter(name, default)
         bad = _validate([self.get_parameter(n) for n in self._parameter_names()])
         if bad:
             raise ValueError(f"sim_bridge_node: bad parameter: {bad}")
@@ -389,7 +408,7 @@ class SimBridgeNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run robossm_ros sim_bridge_node``."""
-    return spin_node(SimBridgeNode, "sim_bridge_node", args, startup_errors=(ValueError,))
+    return spin_node(SimBridgeNode, "sim_bridge_node", args, startup_errors=(ValueError,), usage=usage)
 
 
 if __name__ == "__main__":

@@ -37,3 +37,53 @@ def test_request_reasons_name_the_parameter_and_what_it_expects():
     r = request_problem([("control_rate_hz", "DOUBLE", 0.001), ("gamma", "DOUBLE", 2.0)], DECLARED)
     assert "control_rate_hz must be in" in r and "gamma (beta-scaling) must be in (0, 1], got 2.0" in r
     assert request_problem([("gamma", "DOUBLE", 0.5), ("record_max_steps", "INTEGER", 10)], DECLARED) is None
+
+
+def test_node_parameters_name_when_they_can_change():
+    from robossm_ros.nodes.params import parameters
+
+    specs = {p.name: p for p in parameters()}
+    assert specs["autostart"].when == "start" and specs["autostart"].default is True
+    assert specs["checkpoint"].when == specs["wrist.transport"].when == specs["proprio_joint_names"].when == "configure"
+    assert specs["prompt_bags"].when == specs["gamma"].when == "run"
+    assert "agentview.crop_box" in specs and "wrist.interpolation" in specs and "wrist.reliability" in specs
+    why = "read by configure; policy_node is active: deactivate and cleanup, set it, configure again"
+    r = request_problem([("mode", "STRING", "lockstep")], {"mode": ("STRING", why)})
+    assert r == f"mode is read-only ({why})"
+    assert "wrist.transport must be one of ('raw', 'compressed')" in validate_parameter("wrist.transport", "theora")
+    assert "agentview.interpolation must be one of" in validate_parameter("agentview.interpolation", "cubic")
+    assert "agentview.crop_box" in validate_parameter("agentview.crop_box", [1, 2, 3])
+    assert validate_parameter("agentview.crop_box", [280, 0, 720, 720]) is None
+    assert "proprio_joint_names must be a list of strings" in validate_parameter("proprio_joint_names", [1, 2])
+
+
+_NO_DDS = """
+import sys, rclpy
+def boom(*a, **k):
+    raise SystemExit("rclpy.init called: --help must not start DDS")
+rclpy.init = boom
+from robossm_ros.nodes import {module} as m
+sys.exit(m.main(["--help"]))
+"""
+
+
+def test_help_prints_usage_and_exits_without_starting_dds(ros_install):
+    import os
+    import subprocess
+    import sys
+
+    from robossm_ros.nodes.launcher import resolve_executable, ros_environment
+
+    for module, words in (("policy_node", ["usage: policy_node", "autostart", "proprio_joint_names",
+                                           "wrist.transport", "~/change_state", "--params-file"]),
+                          ("sim_bridge_node", ["usage: sim_bridge_node", "policy_reset_service", "--ros-args"])):
+        res = subprocess.run([sys.executable, "-c", _NO_DDS.format(module=module)], capture_output=True,
+                             text=True, timeout=120)
+        assert res.returncode == 0, res.stderr[-2000:]
+        assert all(w in res.stdout for w in words), res.stdout[:2000]
+        # the installed executable, as `ros2 run robossm_ros <exe> --help`
+        env = ros_environment(0, ros_install)
+        exe = resolve_executable(module, env)
+        res = subprocess.run([str(exe), "--help"], env=env, capture_output=True, text=True, timeout=120,
+                             cwd=os.path.dirname(exe))
+        assert res.returncode == 0 and res.stdout.startswith(f"usage: {module}"), res.stderr[-2000:]
