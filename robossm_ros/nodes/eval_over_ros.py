@@ -1,7 +1,8 @@
 """``robossm eval --over-ros``: evaluate a policy through the real nodes, over DDS on loopback.
 
 Starts ``sim_bridge_node`` and ``policy_node`` as processes (resolved like ``ros2 run``, see
-:mod:`robossm_ros.nodes.launcher`), runs K episodes of one task from consecutive LIBERO init states
+:mod:`robossm_ros.nodes.launcher`), configures and activates the policy node through its lifecycle
+transitions (deactivate and shutdown at the end), runs K episodes of one task from consecutive LIBERO init states
 with a prompt of N demonstration bags, and prints the per-episode outcomes and the success rate as
 JSON. In ``lockstep`` mode the result equals the in-process evaluation
 (:func:`robossm_ros.eval.rollout.run_episode`) for the same checkpoint, prompt and init states:
@@ -173,7 +174,8 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
         policy = launch.start("policy_node", params={
             "checkpoint": str(resolve_checkpoint(cfg.checkpoint).resolve()), "prompt_bags": bags,
             "mode": "lockstep" if cfg.mode == "lockstep" else "realtime", "gamma": float(cfg.gamma),
-            "device": cfg.device, "instruction": language_of(cfg.suite, task)})
+            "device": cfg.device, "instruction": language_of(cfg.suite, task),
+            "autostart": False})  # the orchestrator configures and activates it (lifecycle transitions)
         bridge = launch.start("sim_bridge_node", params={
             "suite": cfg.suite, "task": task, "image_size": image_size, "seed": int(cfg.seed),
             "max_steps": int(cfg.max_steps), "mode": cfg.mode, "autostart": False,
@@ -191,6 +193,7 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
                                              "prompt": bags, "mode": cfg.mode, "gamma": cfg.gamma, **out})
                 progress(f"episode {k + 1}/{cfg.episodes} init {init}: success={out['success']} "
                          f"steps={out['steps']} ({out['wall_s']:.1f} s)")
+            orch.finish()  # deactivate, then shut the policy node down (it exits)
     return _record(cfg, task, bags, outcomes, "ros")
 
 

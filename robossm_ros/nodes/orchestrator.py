@@ -1,8 +1,11 @@
 """The evaluation's own rclpy node: waits for the node processes, drives episodes, collects outcomes.
 
-Used by ``robossm eval --over-ros`` (robossm_ros.nodes.eval_over_ros). Episodes are started through
-the bridge's services; the bridge itself calls the policy's ``~/reset`` before each episode's first
-observation (its ``policy_reset_service`` parameter), so this node never races the two.
+Used by ``robossm eval --over-ros`` (robossm_ros.nodes.eval_over_ros). policy_node is a lifecycle node
+started unconfigured: this node configures it (a refusal is reported with the reason the node logged)
+and activates it, and at the end deactivates and shuts it down, through its ~/change_state service.
+Episodes are started through the bridge's services; the bridge itself calls the policy's ``~/reset``
+before each episode's first observation (its ``policy_reset_service`` parameter), so this node never
+races the two.
 """
 from __future__ import annotations
 
@@ -116,9 +119,51 @@ class Orchestrator:
         finally:
             self.node.destroy_client(client)
 
+    def lifecycle(self, node: str, transition: str, timeout_s: float) -> bool:
+        """Ask lifecycle node ``node`` (e.g. "/policy_node") for ``transition`` ("configure", "activate",
+        "deactivate", "cleanup", "shutdown"); True if it succeeded."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
+               "deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP}
+        req = ChangeState.Request()
+        if transition == "shutdown":
+            req.transition.label = "shutdown"  # the shutdown transition of whichever state it is in
+        else:
+            req.transition.id = ids[transition]
+        return bool(self.call(ChangeState, f"{node}/change_state", req, timeout_s).success)
+
+    def configure_and_activate(self, timeout_s: float, node: str = "/policy_node") -> None:
+        """configure (load, prefill) then activate ``node``.
+
+        Raises:
+            RuntimeError: a transition failed, leading with the reason the node logged
+                ("configure failed: ..."), or the node died.
+        """
+        name = node.strip("/")
+        for transition in ("configure", "activate"):
+            if not self.lifecycle(node, transition, timeout_s):
+                proc = next((p for p in self.processes if p.name == name), None)
+                log = proc.log_text() if proc is not None else ""
+                why = [ln.split(f"{transition} failed: ", 1)[1] for ln in log.splitlines()
+                       if f"{transition} failed: " in ln]
+                where = f" (log {proc.log_path})" if proc is not None else ""
+                raise RuntimeError(f"{name} failed to {transition}: {why[-1] if why else 'see its log'}{where}")
+
+    def finish(self, node: str = "/policy_node", timeout_s: float = 20.0) -> None:
+        """Deactivate and shut down ``node`` (it exits); best effort, the launcher stops it anyway."""
+        try:
+            if self.lifecycle(node, "deactivate", timeout_s):
+                self.lifecycle(node, "shutdown", timeout_s)
+        except (RuntimeError, TimeoutError):
+            pass
+
     def wait_ready(self, timeout_s: float) -> None:
-        """Wait until both nodes offer ``~/reset`` (loaded, prefilled, simulator built)."""
+        """Configure and activate policy_node, then wait until both nodes offer ``~/reset`` (loaded,
+        prefilled, simulator built)."""
         deadline = time.monotonic() + timeout_s
+        self.configure_and_activate(timeout_s)
         for name in ("/policy_node/reset", "/sim_bridge_node/reset"):
             client = self.node.create_client(Trigger, name)
             try:

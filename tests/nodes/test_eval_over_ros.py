@@ -46,3 +46,19 @@ def test_default_init_states_skip_the_prompt_scenes():
     assert resolve_init_states(cfg, resolve_prompt(cfg)) == [1, 2]  # explicit: as asked
     with pytest.raises(ValueError, match="init_state"):
         OverRosConfig(checkpoint="unused", prompt_bags=[str(task)], init_state=-2)
+
+
+def test_a_refused_configure_is_reported_with_its_reason(ros_install, tiny_checkpoint, tmp_path):
+    """policy_node runs managed under eval --over-ros: a prompt bag of another image size (the "mismatched
+    cameras" case) fails its configure transition, and the evaluation stops leading with the reason the
+    node logged, not a traceback or a timeout."""
+    from robossm_ros.data.bagio import write_episode
+    from robossm_ros.data.cli import synthetic_episode
+
+    bag = write_episode(tmp_path / "bag48", synthetic_episode(steps=5, image_size=48, seed=3))
+    cfg = OverRosConfig(checkpoint=str(tiny_checkpoint), prompt_bags=[str(bag)], episodes=1, init_state=0,
+                        max_steps=2, mode="lockstep", install=str(ros_install), log_dir=str(tmp_path / "logs"),
+                        startup_timeout_s=120)
+    with pytest.raises(RuntimeError, match=r"^policy_node failed to configure: .*bag48.*48x48") as err:
+        run_over_ros(cfg, progress=lambda m: None)
+    assert "Traceback" not in str(err.value)
