@@ -82,15 +82,23 @@ def test_installed_executables_resolve_like_ros2_run():
 
 def test_example_node_parameters_match_the_declared_ones():
     """config/policy_node.yaml documents exactly the parameters policy_node declares."""
-    import re
     from pathlib import Path
 
     import yaml
 
     root = Path(__file__).resolve().parents[1]
+    from robossm_ros.nodes.params import parameters
+
     example = yaml.safe_load((root / "config" / "policy_node.yaml").read_text())["policy_node"]["ros__parameters"]
-    declared = set(re.findall(r'declare_parameter\("(\w+)"', (root / "robossm_ros/nodes/policy_node.py").read_text()))
-    assert set(example) == declared
+    flat = {f"{k}.{sub}" if isinstance(v, dict) else k for k, v in example.items()
+            for sub in (v if isinstance(v, dict) else [None])}
+    declared = {p.name for p in parameters()}
+    assert flat == declared
+    for p in parameters():  # and with the declared defaults
+        value = example[p.name.split(".")[0]][p.name.split(".")[1]] if "." in p.name else example[p.name]
+        if p.name not in ("checkpoint", "prompt_bags"):  # placeholders to replace
+            assert value == p.default, (p.name, value, p.default)
+
 
 
 def test_ci_runs_exactly_the_readme_commands():
