@@ -80,7 +80,8 @@ def _scan_fwd_bwd(policy, B: int, T: int, reps: int) -> float | None:
         for _ in range(cfg.n_layer):
             y, _ = longhorn_core(x, k, q, torch.sigmoid(beta), z, D, s0, 1.0, backbone.scan_options)
             y.sum().backward()
-    once()  # first call: kernels load from the on-disk cache
+    if backbone.scan_options.scan == "fused":
+        once()  # first call: the kernels load from numba's on-disk cache
     return _median_time(once, reps)
 
 
@@ -97,19 +98,23 @@ def _parts(trainer: Trainer, ks: list[int], reps: int) -> dict:
                                          batch.get("language"))
         return policy._embed(batch["agentview"], batch["wrist"], batch["proprio"], batch.get("language"))
 
-    with torch.no_grad():
+    timed: dict = {}
+
+    def enc_fwd_bwd():
         h = embed()
-    gh = torch.randn_like(h)
-    out["encoder_fwd_bwd_s"] = _median_time(lambda: embed().backward(gh), reps)
-    hd = h.detach().requires_grad_()
+        h.backward(torch.ones_like(h))
+        timed["h"] = h.detach()
+
+    out["encoder_fwd_bwd_s"] = _median_time(enc_fwd_bwd, reps)
+    hd = timed["h"].requires_grad_()
 
     def backbone():
         f, _ = policy.backbone(hd, None, 1.0, return_state=False)
         f.backward(torch.ones_like(f))
-        return f
+        timed["feats"] = f.detach()
 
-    feats = backbone().detach()
     out["backbone_fwd_bwd_s"] = _median_time(backbone, reps)
+    feats = timed["feats"]
     B, T = batch["proprio"].shape[:2]
     out["scan_fwd_bwd_s"] = _scan_fwd_bwd(policy, B, T, reps)
     fd = feats.requires_grad_()
