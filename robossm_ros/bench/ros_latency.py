@@ -5,6 +5,10 @@
 2. Observation-to-action latency over DDS (p50 / p99 / max) and the achieved control rate, against
    a real ``policy_node`` process (lockstep: event-driven answers; realtime: its 20 Hz timer), over
    a long run (``--duration``).
+3. With ``--camera 1280x720``: the same with a robot's cameras, the demo frames upscaled into
+   1280x720 pictures sent as raw bgr8 and/or JPEG (``--camera-formats``), so the node's crop/resize
+   (and decode) is part of every observation; plus the per-frame conversion cost in process (median
+   and p99 of ``--conversion-frames`` frames) and as the node's diagnostics report it.
 
 This module stays ROS-free at import (it is part of the core ``robossm`` CLI); the DDS side lives
 in robossm_ros.nodes.latency_probe and is imported when the latency part runs.
@@ -39,6 +43,16 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="torch.compile the prefill scan (the warm-up call then includes compilation)")
     parser.add_argument("--compile-step", action="store_true",
                         help="policy_node compile_step: torch.compile its control step (compiled at start-up)")
+    parser.add_argument("--camera", default=None, metavar="WxH",
+                        help="publish robot-sized camera frames (e.g. 1280x720) instead of the checkpoint's size")
+    parser.add_argument("--camera-formats", nargs="+", choices=("bgr8", "jpeg"), default=["bgr8", "jpeg"],
+                        help="with --camera: raw bgr8 Image (reliable QoS) and/or JPEG CompressedImage")
+    parser.add_argument("--fastdds-profile", default=None, metavar="XML",
+                        help="FASTDDS_DEFAULT_PROFILES_FILE for the node and the probe (e.g. "
+                             "config/fastdds_large_frames.xml); raw --camera frames then go best effort, "
+                             "otherwise reliable (Fast DDS's default transports lose best-effort frames over 512 KB)")
+    parser.add_argument("--conversion-frames", type=int, default=200,
+                        help="with --camera: frames timed for the in-process conversion cost")
     parser.add_argument("--install", default=None, help="colcon install base (default: $ROBOSSM_INSTALL or ./install)")
     parser.add_argument("--out", default=None, help="write the figures as JSON here too")
     parser.set_defaults(func=run)
@@ -129,9 +143,53 @@ def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, ste
     return float(np.median(times) * 1e3)
 
 
+def parse_camera(text: str) -> tuple[int, int]:
+    """"1280x720" (W x H) -> (H, W)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--camera must be WxH, e.g. 1280x720, got {text!r}") from None
+    if w < 1 or h < 1:
+        raise ValueError(f"--camera must be positive, got {text!r}")
+    return h, w
+
+
+def bench_conversion(bags: list[str], camera_hw: tuple[int, int], image_size: int, formats: list[str],
+                     frames: int = 200) -> dict:
+    """Per-frame cost (ms, median and p99) of turning one robot camera frame into the checkpoint's image,
+    in this process, exactly as policy_node does (convert.camera_msg_to_array)."""
+    import numpy as np
+
+    from robossm_ros.data.bagio import find_bags, read_episode
+    from robossm_ros.nodes import convert
+    from robossm_ros.nodes.camera import CameraFit
+    from robossm_ros.nodes.latency_probe import camera_messages
+
+    ep = read_episode(str(find_bags(bags)[0]))
+    fit = CameraFit((image_size, image_size))
+    out = {}
+    for fmt in formats:
+        msgs = camera_messages(ep.agentview, camera_hw, fmt)
+        convert.camera_msg_to_array(msgs[0], "camera", fit)  # first-call costs
+        times = []
+        for i in range(frames):
+            t0 = time.perf_counter()
+            convert.camera_msg_to_array(msgs[i % len(msgs)], "camera", fit)
+            times.append((time.perf_counter() - t0) * 1e3)
+        size = np.mean([len(m.data) for m in msgs])
+        out[fmt] = {"ms_p50": round(float(np.percentile(times, 50)), 3),
+                    "ms_p99": round(float(np.percentile(times, 99)), 3), "bytes_per_frame": int(size)}
+    return out
+
+
 def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str, duration_s: float,
-                  rate_hz: float, device: str, install: str | None, compile_step: bool = False) -> dict:
-    """Latency and rate against a policy_node process in ``mode``."""
+                  rate_hz: float, device: str, install: str | None, compile_step: bool = False,
+                  camera: tuple[int, int] | None = None, camera_format: str = "bgr8",
+                  camera_reliable: bool = True) -> dict:
+    """Latency and rate against a policy_node process in ``mode`` (with ``camera``: robot-sized frames
+    in ``camera_format``)."""
+    import os
+
     import numpy as np
 
     from robossm_ros.data.bagio import find_bags, read_episode
@@ -141,12 +199,19 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     paths = [str(Path(p).resolve()) for p in find_bags(bags)]
     ep = read_episode(paths[0])
     frames = {"agentview": ep.agentview, "wrist": ep.wrist, "proprio": ep.proprio}
+    params = {"checkpoint": str(Path(checkpoint).resolve()), "prompt_bags": paths[:prompt_demos], "mode": mode,
+              "device": device, "control_rate_hz": 20.0, "compile_step": bool(compile_step)}
+    if camera is not None:
+        for cam in ("agentview", "wrist"):
+            if camera_format == "jpeg":
+                params[f"{cam}.transport"] = "compressed"
+            elif camera_reliable:
+                params[f"{cam}.reliability"] = "reliable"  # raw frames over 512 KB: see latency_probe
     with Launcher(install=install) as launch:
-        node = launch.start("policy_node", params={
-            "checkpoint": str(Path(checkpoint).resolve()), "prompt_bags": paths[:prompt_demos], "mode": mode,
-            "device": device, "control_rate_hz": 20.0, "compile_step": bool(compile_step)})
+        node = launch.start("policy_node", params=params)
         try:
-            res = probe(launch.domain_id, frames, rate_hz, duration_s, mode)
+            res = probe(launch.domain_id, frames, rate_hz, duration_s, mode, camera=camera,
+                        camera_format=camera_format, camera_reliable=camera_reliable)
         except Exception as exc:
             raise RuntimeError(f"{exc}\npolicy_node log ({node.log_path}):\n{node.log_text()}") from exc
         if not node.alive():
@@ -155,6 +220,10 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     out["prompt_demos"] = min(prompt_demos, len(paths))
     out["observation_rate_hz"] = rate_hz
     out["image_size"] = list(np.asarray(ep.agentview.shape[1:3]).tolist())
+    out["camera"] = None if camera is None else {
+        "height": camera[0], "width": camera[1], "format": camera_format,
+        "reliability": "best_effort" if camera_format == "jpeg" or not camera_reliable else "reliable",
+        "fastdds_profile": os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE")}
     out["compile_step"] = bool(compile_step)
     out["in_process_step_ms_p50"] = round(in_process_step_ms(checkpoint, paths, prompt_demos,
                                                              compile_step=compile_step), 3)
@@ -170,6 +239,9 @@ def run(args: argparse.Namespace) -> int:
     # the figures depend on what else runs: record the load next to them
     result: dict = {"checkpoint": args.checkpoint, "bags": args.bags, "cpus": os.cpu_count(),
                     "load_avg_at_start": [round(x, 2) for x in os.getloadavg()]}
+    if args.fastdds_profile:  # read at participant creation: the node (launcher env) and the probe
+        os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(Path(args.fastdds_profile).resolve())
+        result["fastdds_profile"] = os.environ["FASTDDS_DEFAULT_PROFILES_FILE"]
     try:
         if args.prefill_counts:
             pf = bench_prefill(args.checkpoint, args.bags, args.prefill_counts, args.repeat, args.device,
@@ -179,12 +251,30 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {'demos':>5} {'steps':>6} {'read bags s':>11} {'prefill s':>9}")
             for r in pf["rows"]:
                 print(f"  {r['demos']:>5} {r['steps']:>6} {r['read_s']:>11.3f} {r['prefill_s']:>9.3f}")
-        for mode in args.modes:
+        camera = parse_camera(args.camera) if args.camera else None
+        runs = [(None, "")] if camera is None else [(camera, f) for f in args.camera_formats]
+        if camera is not None:
+            from robossm_ros.models.checkpoint import read_checkpoint_info
+
+            size = int(read_checkpoint_info(args.checkpoint)["config"]["encoder"]["image_size"])
+            conv = bench_conversion(args.bags, camera, size, args.camera_formats, args.conversion_frames)
+            result["conversion"] = {"camera": args.camera, "image_size": size, **conv}
+            for fmt, c in conv.items():
+                print(f"conversion {args.camera} {fmt} ({c['bytes_per_frame'] / 1e3:.0f} kB/frame) -> {size}x{size}, "
+                      f"in process: p50 {c['ms_p50']:.2f} ms, p99 {c['ms_p99']:.2f} ms per frame")
+        for mode, (cam_hw, fmt) in [(m, r) for m in args.modes for r in runs]:
             lat = bench_latency(args.checkpoint, args.bags, args.prompt_demos, mode, args.duration, args.rate,
-                                args.device, args.install, args.compile_step)
-            result[f"latency_{mode}"] = lat
+                                args.device, args.install, args.compile_step, camera=cam_hw, camera_format=fmt or "bgr8",
+                                camera_reliable=not args.fastdds_profile)
+            key = f"latency_{mode}" + (f"_{args.camera}_{fmt}" if cam_hw else "")
+            result[key] = lat
             d = lat["node_diagnostics"]
-            print(f"obs->action over DDS, {mode}, {lat['duration_s']:.0f} s at {args.rate:g} Hz: "
+            if cam_hw:
+                print(f"node conversion ({args.camera} {fmt}): agentview p50 {d.get('agentview_convert_ms_p50', '?')} "
+                      f"ms, p99 {d.get('agentview_convert_ms_p99', '?')} ms; wrist p50 "
+                      f"{d.get('wrist_convert_ms_p50', '?')} ms, p99 {d.get('wrist_convert_ms_p99', '?')} ms")
+            print(f"obs->action over DDS, {mode}{' ' + args.camera + ' ' + fmt if cam_hw else ''}, "
+                  f"{lat['duration_s']:.0f} s at {args.rate:g} Hz: "
                   f"p50 {lat['latency_ms_p50']:.2f} ms, p99 {lat['latency_ms_p99']:.2f} ms, "
                   f"max {lat['latency_ms_max']:.2f} ms; {lat['actions_received']}/{lat['observations_sent']} "
                   f"answered, achieved {lat['achieved_rate_hz']:.2f} Hz; node step p50 "

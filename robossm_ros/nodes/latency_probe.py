@@ -9,6 +9,12 @@ stamp of the observation it answers, latency = receive time - that stamp, on one
 - realtime: the node's own 20 Hz timer decides when to act (latency then also includes the wait for
   the next tick, 0-50 ms); the achieved rate is actions received per second over the whole run.
 
+With ``camera=(H, W)`` the probe plays a robot's cameras instead: each frame is the demo frame upscaled
+into the centre of an H x W picture (a colour gradient around it, which the node's centred crop cuts
+away), published as raw bgr8 sensor_msgs/Image (reliable: Fast DDS loses best-effort frames over its
+512 KB shared-memory segment between processes) or as a JPEG sensor_msgs/CompressedImage (best effort)
+on ``<camera topic>/compressed``; the node's conversion of each frame is then part of the latency.
+
 Used by ``robossm bench ros`` (robossm_ros/bench/ros_latency.py).
 """
 from __future__ import annotations
@@ -42,8 +48,54 @@ class ProbeResult:
         }
 
 
+CAMERA_FORMATS = ("bgr8", "jpeg")
+RELIABLE_DEPTH = 2
+
+
+def robot_frame(small: np.ndarray, hw: tuple[int, int], seed: int = 0) -> np.ndarray:
+    """``small`` (S, S, 3) upscaled (nearest) into the centred square of an ``hw`` RGB frame, a colour
+    gradient around it."""
+    from PIL import Image as PILImage
+
+    h, w = hw
+    side = min(h, w)
+    rng = np.random.default_rng(seed)
+    xx = np.linspace(0, 1, w)[None, :, None]
+    yy = np.linspace(0, 1, h)[:, None, None]
+    big = np.array(np.broadcast_to((rng.uniform(0, 255, 3) * xx + rng.uniform(0, 255, 3) * (1 - yy))
+                                   .clip(0, 255).astype(np.uint8), (h, w, 3)))
+    y0, x0 = (h - side) // 2, (w - side) // 2
+    big[y0: y0 + side, x0: x0 + side] = np.asarray(PILImage.fromarray(small).resize((side, side),
+                                                                                  PILImage.Resampling.NEAREST))
+    return big
+
+
+def camera_messages(frames: np.ndarray, hw: tuple[int, int], fmt: str, n: int = 20, quality: int = 90) -> list:
+    """The first ``n`` of ``frames`` (T, S, S, 3) as a robot camera's messages (see the module docstring)."""
+    import io
+
+    from PIL import Image as PILImage
+    from sensor_msgs.msg import CompressedImage, Image
+
+    if fmt not in CAMERA_FORMATS:
+        raise ValueError(f"camera format must be one of {CAMERA_FORMATS}, got {fmt!r}")
+    out = []
+    for k in range(min(n, frames.shape[0])):
+        big = robot_frame(frames[k], hw, seed=k)
+        if fmt == "bgr8":
+            out.append(Image(height=hw[0], width=hw[1], encoding="bgr8", step=3 * hw[1],
+                             data=np.ascontiguousarray(big[:, :, ::-1]).tobytes()))
+        else:
+            buf = io.BytesIO()
+            PILImage.fromarray(big).save(buf, "JPEG", quality=quality)
+            out.append(CompressedImage(format="rgb8; jpeg compressed bgr8", data=buf.getvalue()))
+    return out
+
+
 def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float, duration_s: float,
-          mode: str, warmup_s: float = 3.0, node_name: str = "policy_node") -> ProbeResult:
+          mode: str, warmup_s: float = 3.0, node_name: str = "policy_node",
+          camera: tuple[int, int] | None = None, camera_format: str = "bgr8",
+          camera_reliable: bool = True) -> ProbeResult:
     """Publish observations at ``publish_rate_hz`` for ``duration_s`` and time the answers.
 
     Args:
@@ -52,12 +104,17 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
         publish_rate_hz: observation rate (a camera's rate).
         duration_s: measured run length (after ``warmup_s`` unmeasured seconds).
         mode: the node's mode ("lockstep" or "realtime"), for the record.
+        camera: (H, W): publish robot-sized camera frames (see the module docstring); None: the
+            frames as they are, rgb8.
+        camera_format: with ``camera``: "bgr8" (raw) or "jpeg" (CompressedImage, best effort).
+        camera_reliable: raw frames published reliably (needed with Fast DDS's default transports, see
+            config/fastdds_large_frames.xml); False: best effort, as a camera driver's sensor-data QoS.
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import Image, JointState
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import CompressedImage, Image, JointState
 
     from robossm_ros.nodes import convert
     from robossm_ros.nodes.launcher import default_local_discovery
@@ -67,9 +124,22 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
     rclpy.init(context=ctx, domain_id=domain_id)
     node = rclpy.create_node("robossm_latency_probe", context=ctx)
     c = convert.wire_contract()
-    pubs = {"agentview": node.create_publisher(Image, c.agentview_topic, qos_profile_sensor_data),
-            "wrist": node.create_publisher(Image, c.wrist_topic, qos_profile_sensor_data),
-            "joint_states": node.create_publisher(JointState, c.joint_states_topic, qos_profile_sensor_data)}
+    cam_msgs = None
+    if camera is None:
+        pubs = {"agentview": node.create_publisher(Image, c.agentview_topic, qos_profile_sensor_data),
+                "wrist": node.create_publisher(Image, c.wrist_topic, qos_profile_sensor_data)}
+    else:
+        cam_msgs = {cam: camera_messages(frames[cam], camera, camera_format) for cam in ("agentview", "wrist")}
+        topic = {"agentview": c.agentview_topic, "wrist": c.wrist_topic}
+        if camera_format == "jpeg":
+            pubs = {cam: node.create_publisher(CompressedImage, topic[cam] + "/compressed", qos_profile_sensor_data)
+                    for cam in topic}
+        elif not camera_reliable:
+            pubs = {cam: node.create_publisher(Image, topic[cam], qos_profile_sensor_data) for cam in topic}
+        else:
+            qos = QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+            pubs = {cam: node.create_publisher(Image, topic[cam], qos) for cam in topic}
+    pubs["joint_states"] = node.create_publisher(JointState, c.joint_states_topic, qos_profile_sensor_data)
     received: dict[int, int] = {}  # obs stamp -> receive time (ns)
     diagnostics: dict[str, str] = {}
     lock = threading.Lock()
@@ -112,8 +182,14 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
                 time.sleep(next_t - now)
             stamp = time.time_ns()
             k = i % n
-            pubs["agentview"].publish(convert.array_to_image(frames["agentview"][k], stamp))
-            pubs["wrist"].publish(convert.array_to_image(frames["wrist"][k], stamp))
+            if cam_msgs is None:
+                pubs["agentview"].publish(convert.array_to_image(frames["agentview"][k], stamp))
+                pubs["wrist"].publish(convert.array_to_image(frames["wrist"][k], stamp))
+            else:
+                for cam in ("agentview", "wrist"):
+                    m = cam_msgs[cam][i % len(cam_msgs[cam])]
+                    m.header.stamp = convert.ns_to_stamp(stamp)
+                    pubs[cam].publish(m)
             pubs["joint_states"].publish(convert.arrays_to_joint_state(frames["proprio"][k][:7],
                                                                        frames["proprio"][k][7:], stamp))
             if time.monotonic() >= t_measure:
