@@ -3,7 +3,8 @@
   Fast DDS profile for raw camera frames larger than 512 KB between processes on one host (raw 640x480
   rgb8 is 922 KB, 1280x720 bgr8 2.76 MB). With Fast DDS's default transports such a frame goes through a
   512 KB shared-memory segment in 64 KB fragments, and with best-effort (sensor data) QoS it is lost:
-  measured here, no 640x480 or 1280x720 frame of 30 arrived; with reliable QoS they arrive, slowly.
+  measured here, none of 20 frames of 640x480 or 1280x720 arrived (all of 510 KB did); with reliable
+  QoS they arrive, slowly.
   This profile replaces the builtin transports with one shared-memory transport whose segment holds
   whole frames (32 MB), so best-effort frames arrive whole. Same host only (shared memory: it carries
   nothing over a network; ROS_AUTOMATIC_DISCOVERY_RANGE still decides which participants are found).
