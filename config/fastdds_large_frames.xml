@@ -6,8 +6,8 @@
   measured here, none of 20 frames of 640x480 or 1280x720 arrived (all of 510 KB did); with reliable
   QoS they arrive, slowly.
   This profile replaces the builtin transports with one shared-memory transport whose segment holds
-  whole frames (32 MB), so best-effort frames arrive whole. Same host only (shared memory: it carries
-  nothing over a network; ROS_AUTOMATIC_DISCOVERY_RANGE still decides which participants are found).
+  whole frames (32 MB), so best-effort frames arrive whole. Same host only: the data goes through shared
+  memory; which participants are found is still ROS_AUTOMATIC_DISCOVERY_RANGE's (LOCALHOST here).
 
   Use it in the environment of the camera driver (the publisher) and of policy_node:
     export FASTDDS_DEFAULT_PROFILES_FILE=$(ros2 pkg prefix robossm_ros)/share/robossm_ros/config/fastdds_large_frames.xml
