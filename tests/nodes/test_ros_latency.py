@@ -25,25 +25,34 @@ def test_latency_bench_reports_node_and_in_process_step(ros_install, tiny_checkp
     assert "in process:" in capsys.readouterr().out
 
 
-def test_latency_bench_with_robot_sized_cameras(ros_install, tiny_checkpoint, prompt_bags, tmp_path, capsys,
-                                               monkeypatch):
+def test_latency_bench_with_robot_sized_cameras(ros_install, tiny_checkpoint, prompt_bags, tmp_path):
     """--camera: the probe plays 640x480 cameras (raw bgr8 and JPEG, best effort, with the shipped Fast DDS
     profile for frames over 512 KB); every observation is answered and the conversion cost is reported
-    in process and from the node's diagnostics."""
+    in process and from the node's diagnostics. In its own process: Fast DDS reads a profile file once,
+    when a process creates its first participant."""
+    import os
+    import subprocess
+    import sys
     from pathlib import Path
 
-    profile = Path(__file__).resolve().parents[2] / "config" / "fastdds_large_frames.xml"
-    monkeypatch.setenv("FASTDDS_DEFAULT_PROFILES_FILE", str(profile))  # restored after the test
+    from robossm_ros.nodes.launcher import ros_environment
+
+    root = Path(__file__).resolve().parents[2]
     out = tmp_path / "lat_cam.json"
-    rc = main(["--fastdds-profile", str(profile), "--checkpoint", str(tiny_checkpoint), "--bags", *map(str, prompt_bags), "--prefill-counts",
-               "--prompt-demos", "1", "--modes", "lockstep", "--duration", "1.5", "--camera", "640x480",
-               "--conversion-frames", "20", "--install", str(ros_install), "--out", str(out)])
-    assert rc == 0, capsys.readouterr().err
-    res = json.loads(out.read_text())
-    assert set(res["conversion"]) >= {"bgr8", "jpeg"} and res["conversion"]["bgr8"]["ms_p50"] > 0
+    cmd = [sys.executable, "-m", "robossm_ros.bench.ros_latency", "--fastdds-profile",
+           str(root / "config" / "fastdds_large_frames.xml"), "--checkpoint", str(tiny_checkpoint),
+           "--bags", *map(str, prompt_bags), "--prefill-counts", "--prompt-demos", "1", "--modes", "lockstep",
+           "--duration", "1.5", "--camera", "640x480", "--conversion-frames", "20", "--install", str(ros_install),
+           "--out", str(out)]
+    env = {k: v for k, v in ros_environment(0, ros_install).items() if k != "ROS_DOMAIN_ID"}
+    env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")])
+    res = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads(out.read_text())
+    assert set(data["conversion"]) >= {"bgr8", "jpeg"} and data["conversion"]["bgr8"]["ms_p50"] > 0
     for fmt in ("bgr8", "jpeg"):
-        lat = res[f"latency_lockstep_640x480_{fmt}"]
+        lat = data[f"latency_lockstep_640x480_{fmt}"]
         assert lat["camera"]["format"] == fmt and lat["camera"]["reliability"] == "best_effort"
         assert lat["actions_received"] >= 0.9 * lat["observations_sent"] > 0, lat
         assert float(lat["node_diagnostics"]["agentview_convert_ms_p50"]) > 0
-    assert "node conversion (640x480 jpeg)" in capsys.readouterr().out
+    assert "node conversion (640x480 jpeg)" in res.stdout
