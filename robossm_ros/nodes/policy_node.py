@@ -136,9 +136,9 @@ class PolicyNode(LifecycleNode):
                                     f"fix the parameter and configure again)")
             return TransitionCallbackReturn.FAILURE
         self.configure_error = ""
-        self.get_logger().info(f"configured in {time.perf_counter() - t0:.2f} s: inactive ({self.mode}); "
-                               f"prompt {self.prompt.describe()}; cameras {self._camera_summary()}; "
-                               f"no action until activated")
+        self.get_logger().info(f"ready ({self.mode}): configured in {time.perf_counter() - t0:.2f} s, inactive (no "
+                               f"action until activated); prompt {self.prompt.describe()}; cameras "
+                               f"{self._camera_summary()}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state) -> TransitionCallbackReturn:
