@@ -154,18 +154,12 @@ def test_a_prompt_bag_with_a_huge_joint_is_refused_naming_it(prompt_bags, tmp_pa
 
 
 def test_warm_up_runs_the_fused_kernels_a_prefill_and_steps(monkeypatch, tmp_path):
-    import sys
-    import types
-
+    import robossm_ros.models.policy as policy_module
     from robossm_ros.nodes.prompt import warm_up
 
     calls = []
-    fake = types.ModuleType("robossm_ros.models.longhorn_fused")
-    fake.warm_up = lambda: calls.append("fused") or True
-    monkeypatch.setitem(sys.modules, "robossm_ros.models.longhorn_fused", fake)
-    import robossm_ros.models
-
-    monkeypatch.setattr(robossm_ros.models, "longhorn_fused", fake, raising=False)
+    fused = {"warm_up": lambda: calls.append("fused") or True}
+    monkeypatch.setattr(policy_module, "warm_up_fused", lambda: fused["warm_up"]())
     policy = load_policy(make_tiny_checkpoint(tmp_path / "ck"))
     monkeypatch.setattr(policy, "warm_up_step", lambda *a, **k: calls.append("steps") or 0.0)
     real_prefill = policy.prefill
@@ -173,5 +167,5 @@ def test_warm_up_runs_the_fused_kernels_a_prefill_and_steps(monkeypatch, tmp_pat
     msg = warm_up(policy)
     assert calls[0] == "fused" and calls[-1] == "steps" and calls[1] > 512, calls
     assert "fused Longhorn kernels" in msg and "prefill" in msg
-    fake.warm_up = lambda: (_ for _ in ()).throw(RuntimeError("no compiler"))
+    fused["warm_up"] = lambda: (_ for _ in ()).throw(RuntimeError("no compiler"))
     assert "failed to warm up (RuntimeError: no compiler)" in warm_up(policy)  # never stops the node
