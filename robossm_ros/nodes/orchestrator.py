@@ -132,7 +132,13 @@ class Orchestrator:
             req.transition.label = "shutdown"  # the shutdown transition of whichever state it is in
         else:
             req.transition.id = ids[transition]
-        return bool(self.call(ChangeState, f"{node}/change_state", req, timeout_s).success)
+        try:
+            return bool(self.call(ChangeState, f"{node}/change_state", req, timeout_s).success)
+        except RuntimeError as exc:
+            if "did not come up" not in str(exc):
+                raise
+            raise RuntimeError(f"{exc}: a {node.strip('/')} built before it became a lifecycle node has no such "
+                               "service - rebuild the colcon install (bash .ci/setup.sh, or colcon build)") from None
 
     def configure_and_activate(self, timeout_s: float, node: str = "/policy_node") -> None:
         """configure (load, prefill) then activate ``node``.
