@@ -24,7 +24,7 @@ class EncoderConfig:
 
     image_size: int = 64
     """Square camera images, pixels per side. 64 is the project default: rendering costs the same at
-    64/84/128 px but a training step does not (PERF.md: 1.7 s at 64 px vs 2.8 s at 84 px); 128 also works."""
+    64/84/128 px but a training step does not (measured on a 2-core CPU: 1.7 s at 64 px vs 2.8 s at 84 px); 128 also works."""
     cnn_width: int = 16
     """Channels of the first conv layer; layers use w, 2w, 4w, 8w. 16 keeps the encoder (which dominates a
     CPU training step) at ~0.2 ms per image forward+backward at 64 px."""

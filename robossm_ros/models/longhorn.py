@@ -55,7 +55,7 @@ from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused  # noqa: 
 SCANS = ("fused", "blockwise", "chunked")
 
 # A chunk whose most negative cumulative log-decay is below this is redone in float64: in float32
-# exp(-L) overflows past ~88 (PERF.md pitfall 1); 80 leaves headroom for the input term's magnitude.
+# exp(-L) overflows float32 past ~88 (one dominant key coordinate gets there within a chunk); 80 leaves headroom for the input term's magnitude.
 _LOG_DECAY_FLOOR_F32 = -80.0
 # Beyond this even float64 overflows; such chunks are run step by step instead.
 _LOG_DECAY_FLOOR_F64 = -650.0
@@ -110,7 +110,7 @@ def scan_block(s: torch.Tensor, x: torch.Tensor, k: torch.Tensor, q: torch.Tenso
     """Run :func:`longhorn_update` over a block of steps.
 
     Iterates with ``unbind`` rather than ``x[:, t]``: indexing inside the loop makes the backward
-    O(T^2) (PERF.md pitfall 2).
+    O(T^2) (every step's slice keeps a view of the whole tensor for backward).
 
     Args:
         s: (B, d, m) state; x, eps: (B, L, d); k, q: (B, L, m).
@@ -219,7 +219,7 @@ def _run_blocks(fn, s0: torch.Tensor, seqs: tuple, consts: tuple,
     """Apply ``fn(s, *blocks_of_seqs, *consts) -> (y, s)`` block after block along time.
 
     With gradients, each block is checkpointed: the backward keeps the block's input state only and
-    recomputes the ``block`` states inside it (PERF.md: a per-step tape reached 17.9 GB at T=4096).
+    recomputes the ``block`` states inside it (a per-step tape reached 17.9 GB at T=4096, batch 4, d 1024).
     """
     T, L = seqs[0].shape[1], opts.block
     run = fn

@@ -11,7 +11,7 @@ recorded data. What it does:
   recorded elsewhere is read through ``--topic ROLE=TOPIC`` like ``robossm bags inspect``. The
   demo_info topic (a custom type, bags only) is not published;
 - waits until every topic has a subscriber (``--wait-timeout``), because a new publisher's first
-  messages are lost until DDS discovery has matched it (shared/ROS.md);
+  messages are lost until DDS discovery has matched it;
 - keeps the original spacing of the messages (bag receive times), scaled by ``--rate``.
 
 Entry points: ``main(argv)`` (what ``robossm bags play`` calls with the arguments after ``play``)

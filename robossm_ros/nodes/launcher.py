@@ -4,7 +4,7 @@ Used by ``robossm eval --over-ros``, the benchmarks and the tests, on machines w
 (on a ROS machine, launch/robossm_sim.launch.py does the same job). What it guarantees:
 
 - DDS stays on loopback: every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
-  (``ROS_LOCALHOST_ONLY`` is ignored by the PyPI wheels, see shared/ROS.md) and a ROS_DOMAIN_ID
+  (``ROS_LOCALHOST_ONLY`` is ignored by the PyPI wheels) and a ROS_DOMAIN_ID
   leased exclusively by this process (a lock file per id), so concurrent runs never cross-talk;
 - executables resolve through ament_index_python exactly as ``ros2 run robossm_ros <exe>`` does:
   ``get_package_prefix('robossm_ros')/lib/robossm_ros/<exe>`` on AMENT_PREFIX_PATH;
