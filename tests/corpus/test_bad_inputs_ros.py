@@ -450,7 +450,9 @@ def test_eval_over_ros_killed(ros_install, prompt_bags, tmp_path):
             kids = _children(proc.pid)
             if kids:
                 children[how] = sorted(set(children.get(how, [])) | set(kids))
-            if len(read_jsonl(d / "result.episodes.jsonl", quiet=True)) >= 1:  # in episode 2 now
+            # in episode 2 now: the record of episode 1 is written, then its progress line printed
+            if (len(read_jsonl(d / "result.episodes.jsonl", quiet=True)) >= 1
+                    and "episode 1/" in (d / "stderr.txt").read_text()):
                 if how == "kill the bridge":
                     bridge = [k for k in children[how] if "sim_bridge_node" in _cmdline(k)]
                     os.kill(bridge[0], signal.SIGKILL)
