@@ -1,8 +1,10 @@
 """The ``robossm`` command line: one entry point, one subcommand group per capability.
 
-Each group lives next to the code it drives and exposes ``register(subparsers)``; it is imported
-only when needed so ``robossm --help`` stays fast and a missing optional dependency of one group
-does not break the others.
+Each group lives next to the code it drives and exposes ``register(parser)``; it is imported only
+when needed so ``robossm --help`` stays fast and a missing optional dependency of one group does not
+break the others. This is the entry layer: it may use the core and the ROS side alike, and it is where
+the two meet (``robossm eval --over-ros``: the core's ``eval`` parser with the ROS-side harness's way
+plugged in, so that the core never imports the ROS side).
 """
 from __future__ import annotations
 
@@ -18,6 +20,17 @@ GROUPS = {
     "train": ("robossm_ros.train.cli", "train a RoboSSM / ICRT / MTL policy on demo bags"),
     "eval": ("robossm_ros.eval.cli", "evaluate a policy in LIBERO on unseen tasks"),
 }
+# groups that take ways of their own from the ROS side: group -> modules exposing WAY (eval's Way)
+ROS_WAYS = {"eval": ("robossm_ros.ros.eval_over_ros",)}
+
+
+def _registrar(name: str):
+    """Import group ``name`` (and its ROS-side ways); return what adds its options to a parser."""
+    mod = importlib.import_module(GROUPS[name][0])
+    if name not in ROS_WAYS:
+        return mod.register
+    ways = [importlib.import_module(m).WAY for m in ROS_WAYS[name]]
+    return lambda parser: mod.register(parser, ways)
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
@@ -30,13 +43,13 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
             sub.add_parser(name, help=help_)
             continue
         try:
-            mod = importlib.import_module(module)
+            register = _registrar(name)
         except ModuleNotFoundError as exc:
             if wanted == name and not exc.name.startswith("robossm_ros"):
                 raise
             sub.add_parser(name, help=f"{help_} (unavailable: {exc})")
             continue
-        mod.register(sub.add_parser(name, help=help_))
+        register(sub.add_parser(name, help=help_))
     return parser
 
 
@@ -58,10 +71,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
-    if argv and argv[0] in GROUPS:
-        mod = importlib.import_module(GROUPS[argv[0]][0])
-        if getattr(mod, "RAW_ARGS", False):  # the group parses its own options (e.g. eval --over-ros)
-            return int(mod.main(argv[1:]) or 0)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     func = getattr(args, "func", None)

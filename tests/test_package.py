@@ -25,12 +25,13 @@ def test_core_does_not_import_rclpy():
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
-def test_only_nodes_import_ros():
+def test_only_the_ros_side_imports_ros():
+    """rclpy and the message packages: only in nodes/ (the executables) and ros/ (the harness)."""
     ros = ("import rclpy", "from rclpy", "import sensor_msgs", "from sensor_msgs", "from std_msgs",
            "import std_msgs", "from std_srvs", "from diagnostic_msgs", "from geometry_msgs")
     offenders = []
     for path in (ROOT / "robossm_ros").rglob("*.py"):
-        if "nodes" in path.relative_to(ROOT / "robossm_ros").parts:
+        if path.relative_to(ROOT / "robossm_ros").parts[0] in ("nodes", "ros"):
             continue
         for line in path.read_text().splitlines():
             if line.strip().startswith(ros):

@@ -10,8 +10,8 @@
    (and decode) is part of every observation; plus the per-frame conversion cost in process (median
    and p99 of ``--conversion-frames`` frames) and as the node's diagnostics report it.
 
-This module stays ROS-free at import (it is part of the core ``robossm`` CLI); the DDS side lives
-in robossm_ros.nodes.latency_probe and is imported when the latency part runs.
+This module stays ROS-free at import (``robossm bench`` registers it); the DDS side is the harness's
+probe, robossm_ros.ros.latency_probe, imported when the latency part runs.
 """
 from __future__ import annotations
 
@@ -56,13 +56,6 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--install", default=None, help="colcon install base (default: $ROBOSSM_INSTALL or ./install)")
     parser.add_argument("--out", default=None, help="write the figures as JSON here too")
     parser.set_defaults(func=run)
-
-
-def _episodes(bags: list[str], n: int):
-    from robossm_ros.data.bagio import read_episodes
-
-    eps = list(read_episodes(bags))
-    return [eps[i % len(eps)] for i in range(n)], len(eps)
 
 
 def bench_prefill(checkpoint: str, bags: list[str], counts: list[int], repeat: int, device: str,
@@ -163,7 +156,7 @@ def bench_conversion(bags: list[str], camera_hw: tuple[int, int], image_size: in
     from robossm_ros.data.bagio import find_bags, read_episode
     from robossm_ros.nodes import convert
     from robossm_ros.nodes.camera import CameraFit
-    from robossm_ros.nodes.latency_probe import camera_messages
+    from robossm_ros.ros.latency_probe import camera_messages
 
     ep = read_episode(str(find_bags(bags)[0]))
     fit = CameraFit((image_size, image_size))
@@ -193,8 +186,8 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     import numpy as np
 
     from robossm_ros.data.bagio import find_bags, read_episode
-    from robossm_ros.nodes.latency_probe import probe
-    from robossm_ros.nodes.launcher import Launcher
+    from robossm_ros.ros.latency_probe import probe
+    from robossm_ros.ros.launcher import Launcher
 
     paths = [str(Path(p).resolve()) for p in find_bags(bags)]
     ep = read_episode(paths[0])

@@ -6,15 +6,30 @@
     robossm eval --grasp-report DIR                                    (where the gripper first closed, per curve)
     robossm eval --preset libero_object_prompt_swap --checkpoint ... --bags TRAINING_BAGS   (right vs wrong prompt)
     robossm eval --offline --checkpoint [LABEL=]PATH ... --bags DIR    (prompted action error, no simulator)
+
+One parser, built once: each way of evaluating (a :class:`Way`: in process, ``--offline``, and the ways
+the entry point plugs in, ``--over-ros``) adds the options only it takes; the options several take
+are declared once here, each way filling in its own defaults. An option of another way is refused.
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-RAW_ARGS = True  # this group parses its own argv: `--over-ros` switches to another option set
+import torch
+
+from robossm_ros.eval import grasp, offline, presets, report
+from robossm_ros.eval import swap as S
+from robossm_ros.eval.protocol import Point, ResultsFile
+from robossm_ros.eval.runner import bags_by_task, evaluate
+from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info
+from robossm_ros.sim import suites
 
 
 def _ints(text: str) -> list[int]:
@@ -25,54 +40,100 @@ def _floats(text: str) -> list[float]:
     return [float(v) for v in text.split(",") if v]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="robossm eval", description=__doc__.splitlines()[0],
-                                epilog="`robossm eval --over-ros --help` lists the options of the ROS path; "
-                                "`robossm eval --offline --help` those of the prompted action error on "
-                                "recorded demos (no simulator)")
-    p.add_argument("--over-ros", action="store_true", help="run sim_bridge_node + policy_node over DDS instead")
-    p.add_argument("--checkpoint", action="append", default=[], metavar="[LABEL=]PATH",
-                   help="checkpoint to evaluate (repeat for several curves; LABEL defaults to the model type)")
-    p.add_argument("--bags", help="directory of the test tasks' demonstration bags (the prompt pool)")
-    p.add_argument("--preset", help="a named experiment (see robossm_ros/eval/presets.py)")
-    p.add_argument("--suite", help="suite whose test split is evaluated (default: the preset's)")
-    p.add_argument("--tasks", nargs="+", help="tasks to evaluate (default: the suite's test split)")
-    p.add_argument("--prompt-demos", type=_ints, help="N_test values, e.g. 1,2,4 (default: the preset's or 2)")
-    p.add_argument("--dilation", type=_ints, help="time dilation alphas, e.g. 1,2,4")
-    p.add_argument("--gamma", type=_floats, help="beta-scaling gammas, e.g. 0.6,1.0")
-    p.add_argument("--seeds", type=_ints, default=None,
-                   help="evaluation seeds (prompt draw, init states); default the preset's or 0,1,2")
-    p.add_argument("--episodes", type=int, default=None,
-                   help="episodes per task per point (default the preset's or 20, the paper's)")
-    p.add_argument("--workers", type=int, default=1, help="simulator processes")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch threads per simulator process (default: cores / workers)")
-    p.add_argument("--max-steps", type=int, default=None, help="episode limit (default: the suite's)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--out", help="results directory (default: results/<preset>); re-running resumes")
-    p.add_argument("--report", metavar="DIR", help="only summarise DIR/episodes.jsonl")
-    p.add_argument("--grasp-report", metavar="DIR",
-                   help="only tally DIR/episodes.jsonl by where the gripper first closed (DIR/grasp.csv)")
-    p.add_argument("--init-states", metavar="RANGE",
-                   help="prompt swap: the init states episodes start from, e.g. 40-49 (less any a training "
-                   "demo of the scene used; default: those above the highest used)")
-    p.add_argument("--tasks-per-scene", type=int, default=None, metavar="K",
-                   help="prompt swap: the first K tasks of each scene (0: all; default the preset's)")
-    p.add_argument("--videos", type=int, default=0, metavar="K",
-                   help="write an agentview GIF of the first K episodes of each point (OUT/videos/)")
-    p.add_argument("--tsne", type=int, default=0, metavar="K",
-                   help="latent t-SNE plot, prompt vs rollout, of the first K episodes of each point (OUT/tsne/; Fig. 9)")
-    return p
+@dataclass(frozen=True)
+class Way:
+    """One way of evaluating that ``robossm eval`` offers.
+
+    Args:
+        flag: the option that picks it (``--offline``); "" for the default one (in-process rollouts).
+        title: what it does: the flag's help, and the heading of its options in ``--help``.
+        add_arguments: adds the options only this way takes to an argument group; returns them.
+        uses: the shared options (see :func:`add_shared_arguments`, by dest) it reads as well.
+        run: runs it on a Namespace holding exactly its own options and the shared ones it uses;
+            returns the exit code.
+        defaults: its values of the shared options it uses, where the user gives none.
+    """
+
+    flag: str
+    title: str
+    add_arguments: Callable[[Any], list[argparse.Action]]
+    uses: frozenset[str]
+    run: Callable[[argparse.Namespace], int]
+    defaults: dict[str, Any] = field(default_factory=dict)
 
 
-def register(parser: argparse.ArgumentParser) -> None:
-    """For `robossm --help` only: robossm_ros.cli hands `robossm eval ...` straight to :func:`main`."""
-    parser.set_defaults(func=lambda args: main([]))
+def add_shared_arguments(p) -> list[argparse.Action]:
+    """The options that several ways take; which ones, and their defaults, are each way's."""
+    return [
+        p.add_argument("--checkpoint", action="append", default=[], metavar="[LABEL=]PATH",
+                       help="checkpoint to evaluate (repeat for several curves; LABEL defaults to the model "
+                       "type); --over-ros: one PATH"),
+        p.add_argument("--bags", help="directory of the test tasks' demonstration bags (the prompt pool)"),
+        p.add_argument("--suite", help="suite whose test split is evaluated (default: the preset's, or "
+                       "libero_object)"),
+        p.add_argument("--tasks", nargs="+", help="tasks to evaluate (default: the suite's test split)"),
+        p.add_argument("--prompt-demos", type=_ints, metavar="N[,N...]",
+                       help="N_test values, e.g. 1,2,4 (default: the preset's or 2; --offline: "
+                       "1,2,4,8,16,31); --over-ros: one N, the first N bags found (default 0: all)"),
+        p.add_argument("--gamma", type=_floats, help="beta-scaling gammas, e.g. 0.6,1.0; --over-ros: one (default 1)"),
+        p.add_argument("--episodes", type=int, default=None, metavar="K",
+                       help="episodes per task per point (default the preset's or 20, the paper's); --over-ros: "
+                       "episodes from K consecutive init states (default 1)"),
+        p.add_argument("--max-steps", type=int, default=None, help="episode limit (default: the suite's)"),
+        p.add_argument("--device", default="cpu", help="torch device (of the policy node with --over-ros)"),
+        p.add_argument("--seed", type=int, default=None,
+                       help="--offline: the query and prompt draw; --over-ros: the simulator reset seed (default 0)"),
+        p.add_argument("--threads", type=int, default=None,
+                       help="torch threads (per simulator process; default: cores / workers; --offline: 1)"),
+        p.add_argument("--out", help="results directory (default: results/<preset>; re-running resumes); "
+                       "--over-ros: also write the results JSON to this file"),
+        p.add_argument("--report", metavar="DIR",
+                       help="only summarise DIR/episodes.jsonl (--offline: DIR/queries.csv)"),
+    ]
+
+
+def register(parser: argparse.ArgumentParser, extra_ways: Sequence[Way] = ()) -> None:
+    """Build ``robossm eval``'s parser: the shared options, then each way's.
+
+    Args:
+        parser: the ``eval`` subparser.
+        extra_ways: ways this package's core does not hold (``--over-ros``, from the ROS-side harness),
+            plugged in by the entry point.
+    """
+    ways = (IN_PROCESS, OFFLINE, *extra_ways)
+    parser.description = __doc__.splitlines()[0]
+    pick = parser.add_mutually_exclusive_group()
+    picked_by = {w.flag: pick.add_argument(w.flag, action="store_true", help=w.title) for w in ways if w.flag}
+    shared = add_shared_arguments(parser.add_argument_group("options of several ways (each option says whose)"))
+    own = {w.flag: w.add_arguments(parser.add_argument_group(f"{w.flag}: {w.title}" if w.flag else w.title))
+           for w in ways}
+    parser.set_defaults(func=functools.partial(_run, ways, picked_by, shared, own))
+
+
+def _run(ways, picked_by, shared, own, args: argparse.Namespace) -> int:
+    """Run the way the arguments pick, on its own options; refuse the options of the others."""
+    way = next((w for w in ways if w.flag and getattr(args, picked_by[w.flag].dest)), ways[0])
+    values, foreign = {}, []
+    for a in shared:
+        given = getattr(args, a.dest) != a.default
+        if a.dest in way.uses:
+            values[a.dest] = getattr(args, a.dest) if given else way.defaults.get(a.dest, a.default)
+        elif given:
+            foreign.append(a.option_strings[0])
+    for w in ways:
+        for a in own[w.flag]:
+            if w is way:
+                values[a.dest] = getattr(args, a.dest)
+            elif getattr(args, a.dest) != a.default:
+                foreign.append(a.option_strings[0])
+    if foreign:
+        print(f"robossm eval: {', '.join(foreign)}: not an option of {way.flag or 'the in-process evaluation'}",
+              file=sys.stderr)
+        return 2
+    return int(way.run(argparse.Namespace(**values)) or 0)
 
 
 def _checkpoints(specs: list[str]) -> list[tuple[str, str]]:
-    from robossm_ros.models.checkpoint import read_checkpoint_info
-
     out = []
     for spec in specs:
         label, _, path = spec.rpartition("=")
@@ -81,22 +142,33 @@ def _checkpoints(specs: list[str]) -> list[tuple[str, str]]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--over-ros" in argv:
-        from robossm_ros.nodes.eval_over_ros import main as over_ros_main
+# ------------------------------------------------------------------------------------ in process
+def _add_in_process_arguments(p) -> list[argparse.Action]:
+    return [
+        p.add_argument("--preset", help="a named experiment (see robossm_ros/eval/presets.py)"),
+        p.add_argument("--dilation", type=_ints, help="time dilation alphas, e.g. 1,2,4"),
+        p.add_argument("--seeds", type=_ints, default=None,
+                       help="evaluation seeds (prompt draw, init states); default the preset's or 0,1,2"),
+        p.add_argument("--workers", type=int, default=1, help="simulator processes"),
+        p.add_argument("--grasp-report", metavar="DIR",
+                       help="only tally DIR/episodes.jsonl by where the gripper first closed (DIR/grasp.csv)"),
+        p.add_argument("--init-states", metavar="RANGE",
+                       help="prompt swap: the init states episodes start from, e.g. 40-49 (less any a training "
+                       "demo of the scene used; default: those above the highest used)"),
+        p.add_argument("--tasks-per-scene", type=int, default=None, metavar="K",
+                       help="prompt swap: the first K tasks of each scene (0: all; default the preset's)"),
+        p.add_argument("--videos", type=int, default=0, metavar="K",
+                       help="write an agentview GIF of the first K episodes of each point (OUT/videos/)"),
+        p.add_argument("--tsne", type=int, default=0, metavar="K",
+                       help="latent t-SNE plot, prompt vs rollout, of the first K episodes of each point "
+                       "(OUT/tsne/; Fig. 9)"),
+    ]
 
-        return over_ros_main([a for a in argv if a != "--over-ros"])
-    if "--offline" in argv:
-        from robossm_ros.eval.offline import main as offline_main
 
-        return offline_main([a for a in argv if a != "--offline"])
-    args = build_parser().parse_args(argv)
-    from robossm_ros.eval import presets as P
-    from robossm_ros.eval.protocol import ResultsFile
-
+def run_in_process(args: argparse.Namespace) -> int:
+    """Rollouts in LIBERO in this process (or its simulator workers); or only their reports."""
     try:
-        preset = P.get_preset(args.preset) if args.preset else None
+        preset = presets.get_preset(args.preset) if args.preset else None
     except KeyError as exc:
         print(f"robossm eval: {exc.args[0]}", file=sys.stderr)
         return 2
@@ -126,11 +198,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def _evaluate(args, preset, out: Path):
     """The evaluation points of ``args`` (checkpoints x tasks x N x alpha x gamma x seed), evaluated."""
-    from robossm_ros.eval.protocol import Point
-    from robossm_ros.eval.runner import evaluate
-    from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info
-    from robossm_ros.sim import suites
-
     suite = args.suite or (preset.suite if preset else "libero_object")
     swap = bool(preset and preset.prompt_swap)
     tasks = args.tasks or suites.list_tasks(suite, preset.split if preset else "test")
@@ -173,11 +240,6 @@ def _evaluate(args, preset, out: Path):
 
 def _evaluate_swap(args, preset, out: Path, suite: str, tasks: list[str], ns, alphas, gammas):
     """The prompt swap (robossm_ros/eval/swap.py): each task with its own and a same-scene task's prompt."""
-    from robossm_ros.eval import swap as S
-    from robossm_ros.eval.runner import bags_by_task, evaluate
-    from robossm_ros.models.checkpoint import load_policy
-    from robossm_ros.sim import suites
-
     k = preset.tasks_per_scene if args.tasks_per_scene is None else args.tasks_per_scene
     scene_tasks = suites.list_tasks(suite, "train")
     if not args.tasks or args.tasks_per_scene is not None:  # --tasks alone: exactly those
@@ -207,17 +269,14 @@ def _evaluate_swap(args, preset, out: Path, suite: str, tasks: list[str], ns, al
 
 def _warn_used_inits(path: Path, index: dict) -> None:
     """A resumed prompt swap whose earlier episodes started from init states demos generated since use."""
-    from robossm_ros.eval.protocol import ResultsFile
-    from robossm_ros.eval.swap import scene_of, scene_used_inits
-
     if not path.is_file():
         return
     used: dict[str, set[int]] = {}
     bad = set()
     for r in ResultsFile(path).rows:
-        scene = scene_of(r["task"])
+        scene = S.scene_of(r["task"])
         if scene not in used:
-            used[scene] = scene_used_inits(index, scene)
+            used[scene] = S.scene_used_inits(index, scene)
         if r.get("init_state") in used[scene]:
             bad.add((r["task"], r["init_state"]))
     if bad:
@@ -228,8 +287,6 @@ def _warn_used_inits(path: Path, index: dict) -> None:
 def _write_grasp_report(rows: list[dict], out: Path, required: bool = False) -> int:
     """OUT/grasp.csv: per curve and prompt size, the failed and all episodes by where the gripper first
     closed (robossm_ros/eval/grasp.py)."""
-    from robossm_ros.eval import grasp
-
     if not any("grasp" in r for r in rows):
         if required:
             print(f"robossm eval: no episode in {out}/episodes.jsonl has a grasp record", file=sys.stderr)
@@ -242,8 +299,6 @@ def _write_grasp_report(rows: list[dict], out: Path, required: bool = False) -> 
 
 
 def _write_report(rows: list[dict], x: str, title: str, out: Path) -> int:
-    from robossm_ros.eval import report
-
     if not rows:
         print(f"robossm eval: no episodes in {out}/episodes.jsonl", file=sys.stderr)
         return 1
@@ -254,3 +309,66 @@ def _write_report(rows: list[dict], x: str, title: str, out: Path) -> int:
     print(f"wrote {out}/summary.csv, {out}/plot.png ({len(rows)} episodes in {out}/episodes.jsonl)")
     _write_grasp_report(rows, out)
     return 0
+
+
+# ------------------------------------------------------------------------------------ offline
+def _add_offline_arguments(p) -> list[argparse.Action]:
+    return [
+        p.add_argument("--queries", type=int, default=4, help="held-out query demonstrations per task"),
+        p.add_argument("--other-prompt", choices=("task", "scene"), default="task",
+                       help="the control prompt: another (unseen) task's (default), or another task's OF THE "
+                       "SAME SCENE (training scenes of e.g. libero_object_ambiguous; tasks default to the "
+                       "suite's training tasks with bags)"),
+        p.add_argument("--query-init-states", metavar="RANGE",
+                       help="draw the queries among the bags from these init states, e.g. 12-19 (demos the "
+                       "checkpoint was not trained on)"),
+    ]
+
+
+def run_offline(args: argparse.Namespace) -> int:
+    """The prompted action error on recorded demos (:mod:`robossm_ros.eval.offline`); or its report."""
+    title = offline.title(args.suite, args.other_prompt)
+    if args.report:
+        if not (Path(args.report) / "queries.csv").is_file():
+            print(f"robossm eval --offline: no {Path(args.report) / 'queries.csv'}", file=sys.stderr)
+            return 1
+        cfg = Path(args.report) / "config.json"
+        if cfg.is_file():  # the title of the run it summarises
+            saved = json.loads(cfg.read_text())
+            title = offline.title(saved.get("suite", args.suite), saved.get("other_prompt", "task"))
+        offline.report(Path(args.report), title)
+        return 0
+    if not args.checkpoint or not args.bags:
+        print("robossm eval --offline: --checkpoint and --bags are required", file=sys.stderr)
+        return 1
+    torch.set_num_threads(max(1, args.threads))
+    scene = args.other_prompt == "scene"
+    out = Path(args.out or ("results/libero_object_offline_same_scene" if scene else "results/libero_object_offline"))
+    try:
+        tasks = args.tasks or suites.list_tasks(args.suite, "train" if scene else "test")
+        query_inits = S.parse_ranges(args.query_init_states) if args.query_init_states else None
+        rows = offline.offline_sweep(_checkpoints(args.checkpoint), args.bags, tasks, args.prompt_demos,
+                                     args.queries, args.seed, other_prompt=args.other_prompt,
+                                     query_inits=query_inits, skip_missing=scene and not args.tasks)
+        tasks = list(dict.fromkeys(r["task"] for r in rows)) or tasks
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"robossm eval --offline: {msg}", file=sys.stderr)
+        return 1
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(vars(args) | {"tasks": tasks}, indent=1) + "\n")
+    offline.write_csv(rows, out / "queries.csv")
+    offline.report(out, title)
+    return 0
+
+
+IN_PROCESS = Way(
+    "", "rollouts in LIBERO, in process (the default)", _add_in_process_arguments,
+    frozenset({"checkpoint", "bags", "suite", "tasks", "prompt_demos", "gamma", "episodes", "max_steps", "device",
+               "threads", "out", "report"}),
+    run_in_process)
+OFFLINE = Way(
+    "--offline", "prompted action error on recorded demos, no simulator", _add_offline_arguments,
+    frozenset({"checkpoint", "bags", "suite", "tasks", "prompt_demos", "seed", "threads", "out", "report"}),
+    run_offline,
+    defaults={"suite": "libero_object", "prompt_demos": [1, 2, 4, 8, 16, 31], "seed": 0, "threads": 1})

@@ -25,10 +25,7 @@ init states (e.g. demos generated after training on init states 0-11).
 """
 from __future__ import annotations
 
-import argparse
 import csv
-import json
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -254,7 +251,7 @@ def plot(summary: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _write(rows: list[dict], path: Path) -> None:
+def write_csv(rows: list[dict], path: Path) -> None:
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -266,7 +263,7 @@ def report(out: Path, title: str) -> list[dict]:
     with open(out / "queries.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     summary = summarize(rows)
-    _write(summary, out / "summary.csv")
+    write_csv(summary, out / "summary.csv")
     plot(summary, out / "plot.png", title)
     print(f"{'model':<10} {'prompt':<6} {'N':>3} {'L1 mean':>8} {'std':>7} {'queries':>7}   gain vs other-task prompt")
     for s in summary:
@@ -278,72 +275,8 @@ def report(out: Path, title: str) -> list[dict]:
     return summary
 
 
-def _title(suite: str, other_prompt: str) -> str:
+def title(suite: str, other_prompt: str) -> str:
+    """The plot's title of a sweep (``other_prompt``: "task" or "scene")."""
     if other_prompt == "scene":
         return f"query action L1 after N prompt demos ({suite}, training scenes; control: same-scene task)"
     return f"query action L1 after N prompt demos ({suite}, unseen tasks)"
-
-
-def main(argv: list[str] | None = None) -> int:
-    from robossm_ros.eval.cli import _checkpoints, _ints
-    from robossm_ros.sim import suites
-
-    p = argparse.ArgumentParser(prog="robossm eval --offline", description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", action="append", default=[], metavar="[LABEL=]PATH")
-    p.add_argument("--bags", help="directory of the test tasks' demonstration bags")
-    p.add_argument("--suite", default="libero_object")
-    p.add_argument("--tasks", nargs="+", help="tasks (default: the suite's test split)")
-    p.add_argument("--prompt-demos", type=_ints, default=[1, 2, 4, 8, 16, 31])
-    p.add_argument("--queries", type=int, default=4, help="held-out query demonstrations per task")
-    p.add_argument("--other-prompt", choices=("task", "scene"), default="task",
-                   help="the control prompt: another (unseen) task's (default), or another task's OF THE SAME "
-                   "SCENE (training scenes of e.g. libero_object_ambiguous; tasks default to the suite's "
-                   "training tasks with bags)")
-    p.add_argument("--query-init-states", metavar="RANGE",
-                   help="draw the queries among the bags from these init states, e.g. 12-19 (demos the "
-                   "checkpoint was not trained on)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1, help="torch threads")
-    p.add_argument("--out", default=None, help="results directory (default results/libero_object_offline, "
-                   "with --other-prompt scene results/libero_object_offline_same_scene)")
-    p.add_argument("--report", metavar="DIR", help="only summarise DIR/queries.csv")
-    args = p.parse_args(argv)
-    title = _title(args.suite, args.other_prompt)
-    if args.report:
-        if not (Path(args.report) / "queries.csv").is_file():
-            print(f"robossm eval --offline: no {Path(args.report) / 'queries.csv'}", file=sys.stderr)
-            return 1
-        cfg = Path(args.report) / "config.json"
-        if cfg.is_file():  # the title of the run it summarises
-            saved = json.loads(cfg.read_text())
-            title = _title(saved.get("suite", args.suite), saved.get("other_prompt", "task"))
-        report(Path(args.report), title)
-        return 0
-    if not args.checkpoint or not args.bags:
-        print("robossm eval --offline: --checkpoint and --bags are required", file=sys.stderr)
-        return 1
-    import torch
-
-    torch.set_num_threads(max(1, args.threads))
-    scene = args.other_prompt == "scene"
-    out = Path(args.out or ("results/libero_object_offline_same_scene" if scene else "results/libero_object_offline"))
-    try:
-        tasks = args.tasks or suites.list_tasks(args.suite, "train" if scene else "test")
-        query_inits = None
-        if args.query_init_states:
-            from robossm_ros.eval.swap import parse_ranges
-
-            query_inits = parse_ranges(args.query_init_states)
-        rows = offline_sweep(_checkpoints(args.checkpoint), args.bags, tasks, args.prompt_demos, args.queries,
-                             args.seed, other_prompt=args.other_prompt, query_inits=query_inits,
-                             skip_missing=scene and not args.tasks)
-        tasks = list(dict.fromkeys(r["task"] for r in rows)) or tasks
-    except (ValueError, FileNotFoundError, KeyError) as exc:
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"robossm eval --offline: {msg}", file=sys.stderr)
-        return 1
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(vars(args) | {"tasks": tasks}, indent=1) + "\n")
-    _write(rows, out / "queries.csv")
-    report(out, title)
-    return 0

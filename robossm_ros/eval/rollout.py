@@ -10,6 +10,9 @@ import time
 
 import numpy as np
 
+from robossm_ros.eval.grasp import GraspRecorder
+from robossm_ros.sim.suites import episode_score
+
 
 def policy_obs(obs: dict) -> dict:
     """Simulator observation -> the policy's input dict (no privileged state)."""
@@ -33,7 +36,7 @@ def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float =
         init_state_index: which LIBERO init state to start from.
         gamma: test-time beta-scaling factor.
         partial_credit: score = fraction of goal predicates that hold at the end (LIBERO-Long: 0.5
-            per object placed) instead of 0/1.
+            per object placed) instead of 0/1 (:func:`robossm_ros.sim.suites.episode_score`).
         frames: if a list, agentview frames are appended to it (for videos).
         trace: if a list, every policy input (see :func:`policy_obs`) is appended to it (latent plots).
 
@@ -43,8 +46,6 @@ def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float =
         nearest (:mod:`robossm_ros.eval.grasp`, from privileged state the policy never sees; absent
         for an env without LIBERO's goal).
     """
-    from robossm_ros.eval.grasp import GraspRecorder
-
     t0 = time.perf_counter()
     state = prompt_state.clone()
     obs = env.reset(init_state_index)
@@ -64,13 +65,10 @@ def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float =
             frames.append(obs["agentview"])
         if done:
             break
-    if partial_credit:
-        progress = env.goal_progress()
-        score = float(np.mean(progress)) if progress else float(success)
-    else:
-        score = float(success)
+    progress = env.goal_progress() if partial_credit else []  # privileged state: read only to score
     out = {"init_state": int(init_state_index), "success": bool(success), "steps": int(steps),
-           "score": score, "wall_s": round(time.perf_counter() - t0, 2)}
+           "score": episode_score(progress, partial_credit, success=success),
+           "wall_s": round(time.perf_counter() - t0, 2)}
     if (g := grasp.result()) is not None:
         out["grasp"] = g
     return out

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from robossm_ros.data.bagio import BagError, read_raw_messages
 from robossm_ros.data.contract import REQUIRED_ROLES, TopicMap, load_contract
+from robossm_ros.nodes.discovery import default_local_discovery
 
 
 def register_play(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -92,8 +93,6 @@ def play(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.duration import Duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-
-    from robossm_ros.nodes.launcher import default_local_discovery
 
     contract = load_contract()
     ctx = rclpy.Context()

@@ -43,10 +43,6 @@ class DemoRecorder:
         self._clear()
         self.active = True
 
-    def cancel(self) -> None:
-        self._clear()
-        self.active = False
-
     def put_obs(self, stream: str, stamp_ns: int, value) -> None:
         """Buffer one sample: an (H, W, 3) image, or (joint_pos, gripper) for joint_states."""
         if not self.active:

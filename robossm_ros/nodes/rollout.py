@@ -8,9 +8,9 @@ stepper. Evaluation over ROS in lockstep must reproduce the in-process outcomes,
 - ``start(i)``: ``env.reset(i)`` (settle steps included), step 0's observation;
 - ``step(a)``: the action is clipped to [-1, 1] (``clip_action``: policies regress actions), then one
   simulator step; the episode ends on LIBERO's success or at ``max_steps``;
-- the outcome: success, steps taken, score (fraction of goal predicates for partial-credit suites,
-  else success) and a SHA-256 of the applied (clipped, float64) actions, so two rollouts can be
-  compared action for action.
+- the outcome: success, steps taken, score (``robossm_ros.sim.suites.episode_score``: the fraction of
+  goal predicates for partial-credit suites, else success) and a SHA-256 of the applied (clipped,
+  float64) actions, so two rollouts can be compared action for action.
 """
 from __future__ import annotations
 
@@ -21,16 +21,7 @@ from typing import Any
 import numpy as np
 
 from robossm_ros.eval.rollout import clip_action
-
-
-def partial_credit(suite: str) -> bool:
-    """Whether ``suite`` scores by the fraction of goal predicates met (LIBERO-Long)."""
-    from robossm_ros.sim import suites
-
-    try:
-        return bool(suites.get_suite(suite).partial_credit)
-    except KeyError:  # a plain LIBERO benchmark name
-        return False
+from robossm_ros.sim.suites import episode_score, uses_partial_credit
 
 
 class EpisodeRunner:
@@ -44,7 +35,7 @@ class EpisodeRunner:
     def __init__(self, env, suite: str):
         self.env = env
         self.suite = suite
-        self.partial_credit = partial_credit(suite)
+        self.partial_credit = uses_partial_credit(suite)
         self.episode = -1
         self.active = False
         self._reset_record()
@@ -85,11 +76,8 @@ class EpisodeRunner:
     def outcome(self, reason: str | None = None) -> dict[str, Any]:
         """The episode record (ends the episode if it is still running)."""
         self.active = False
-        if self.partial_credit:
-            progress = self.env.goal_progress()
-            score = float(np.mean(progress)) if progress else float(self.success)
-        else:
-            score = float(self.success)
+        progress = self.env.goal_progress() if self.partial_credit else []  # read only to score
+        score = episode_score(progress, self.partial_credit, success=self.success)
         if reason is None:
             reason = "success" if self.success else "max_steps"
         return {

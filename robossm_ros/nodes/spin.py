@@ -9,7 +9,7 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-from robossm_ros.nodes.launcher import default_local_discovery
+from robossm_ros.nodes.discovery import default_local_discovery
 from robossm_ros.workers import die_with_parent_from_env
 
 FLUSH_S = 0.5

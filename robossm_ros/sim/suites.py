@@ -221,21 +221,35 @@ def max_steps(suite: str) -> int:
     return LIBERO_MAX_STEPS[benchmark_name(suite)]
 
 
-def episode_score(goal_progress: list[bool], partial_credit: bool) -> float:
-    """Score of one episode from its final goal-predicate truth values.
+def uses_partial_credit(suite: str) -> bool:
+    """Whether ``suite`` scores by the fraction of goal predicates met (LIBERO-Long); False for a plain
+    LIBERO benchmark name."""
+    suites = load_suites()
+    return bool(suites[suite].partial_credit) if suite in suites else False
+
+
+def episode_score(goal_progress: list[bool], partial_credit: bool, success: bool | None = None) -> float:
+    """Score of one episode from its final goal-predicate truth values: the one rule both evaluations
+    (in process and over ROS) apply.
 
     Args:
-        goal_progress: one bool per goal predicate (``LiberoEnv.goal_progress()``).
+        goal_progress: one bool per goal predicate (``LiberoEnv.goal_progress()``); only read with
+            ``partial_credit`` when ``success`` is given, so it may then be ``[]`` otherwise.
         partial_credit: LIBERO-Long style: the fraction that hold (0.5 per placed object of a
             two-object task); otherwise 1.0 only when all hold.
+        success: LIBERO's own goal check at the episode's end (all goal predicates hold), what the
+            rollouts record; when given it is the score without partial credit, and with partial
+            credit for a task whose goal lists no predicate.
 
     Raises:
-        ValueError: empty progress list.
+        ValueError: empty progress list and no ``success``.
     """
+    if partial_credit and goal_progress:
+        return sum(map(bool, goal_progress)) / len(goal_progress)
+    if success is not None:
+        return float(success)
     if not goal_progress:
         raise ValueError("goal_progress is empty: a LIBERO task has at least one goal predicate")
-    if partial_credit:
-        return sum(map(bool, goal_progress)) / len(goal_progress)
     return float(all(goal_progress))
 
 

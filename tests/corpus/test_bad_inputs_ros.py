@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robossm_ros.nodes.launcher import Launcher
+from robossm_ros.ros.launcher import Launcher
 
 from .conftest import CASES, TALLY, record
 
@@ -427,7 +427,7 @@ def test_eval_over_ros_killed(ros_install, prompt_bags, tmp_path):
     left running and episode 1's record is kept. The checkpoint takes 32 px images and no --image-size
     is given: the size comes from the checkpoint (it used to default to 64: every frame dropped)."""
     from robossm_ros.jsonl import read_jsonl
-    from robossm_ros.nodes.launcher import resolve_executable, ros_environment
+    from robossm_ros.ros.launcher import resolve_executable, ros_environment
 
     ckpt = _checkpoint(tmp_path / "ck")
     env = ros_environment(0, ros_install)

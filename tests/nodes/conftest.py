@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="session")
 def ros_install(tmp_path_factory) -> Path:
     """A colcon install base holding robossm_ros (see the module docstring)."""
-    from robossm_ros.nodes.launcher import package_prefix
+    from robossm_ros.ros.launcher import package_prefix
 
     env_path = os.environ.get("ROBOSSM_INSTALL")
     if env_path:
@@ -51,7 +51,7 @@ def _warm_numba_cache(install: Path) -> None:
     """Compile the fused Longhorn kernels of this install once (numba's on-disk cache sits beside the
     installed module), so that the nodes a session starts, often several at once, load them in well
     under a second at start-up instead of each compiling them (~15 s)."""
-    from robossm_ros.nodes.launcher import ros_environment
+    from robossm_ros.ros.launcher import ros_environment
 
     code = ("from robossm_ros.models import longhorn_fused as f\n"
             "f.warm_up() if hasattr(f, 'warm_up') else None\n")

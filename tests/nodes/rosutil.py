@@ -7,7 +7,7 @@ import time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
-from robossm_ros.nodes.launcher import default_local_discovery
+from robossm_ros.nodes.discovery import default_local_discovery
 
 
 class TestNode:

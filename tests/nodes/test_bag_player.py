@@ -9,7 +9,7 @@ import pytest
 from robossm_ros.data.bagio import write_episode
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.contract import REQUIRED_ROLES, TopicMap, load_contract
-from robossm_ros.nodes.launcher import DomainLease, resolve_executable, ros_environment
+from robossm_ros.ros.launcher import DomainLease, resolve_executable, ros_environment
 
 pytestmark = pytest.mark.ros
 

@@ -12,7 +12,7 @@ import os
 import subprocess
 import sys
 
-from robossm_ros.nodes.launcher import DISCOVERY_RANGE_VAR, default_local_discovery
+from robossm_ros.nodes.discovery import DISCOVERY_RANGE_VAR, default_local_discovery
 
 from .conftest import TINY_IMAGE
 
@@ -49,8 +49,8 @@ def run(name, fn, preset=None):
 ckpt, bag = sys.argv[1], sys.argv[2]
 
 # the main job: `robossm eval --over-ros` (its parent process, the orchestrator); the node processes
-# are not started (their environment comes from the launcher, tested in test_launcher.py)
-from robossm_ros.nodes import launcher
+# are not started (their environment comes from the launcher, tested in tests/ros/test_launcher.py)
+from robossm_ros.ros import launcher
 
 class FakeProcess:
     name, log_path, proc = "fake", "", None
@@ -60,9 +60,9 @@ class FakeProcess:
 
 launcher.Launcher.start = lambda self, *a, **k: FakeProcess()
 launcher.Launcher.stop_all = lambda self, grace_s=0: {}
-from robossm_ros.eval.cli import main as eval_main
-run("eval --over-ros", lambda: eval_main(["--over-ros", "--checkpoint", ckpt, "--prompt-bags", bag,
-                                          "--init-state", "0"]))
+from robossm_ros.cli import main as robossm_main
+run("eval --over-ros", lambda: robossm_main(["eval", "--over-ros", "--checkpoint", ckpt, "--prompt-bags", bag,
+                                             "--init-state", "0"]))
 
 from robossm_ros.nodes.spin import spin_node
 run("policy_node/sim_bridge_node (spin_node)", lambda: spin_node(lambda: None, "stub_node", []))
@@ -71,7 +71,7 @@ run("spin_node with SUBNET chosen", lambda: spin_node(lambda: None, "stub_node",
 from robossm_ros.nodes import bag_player
 run("bags play", lambda: bag_player.main([bag, "--wait-timeout", "0"]))
 
-from robossm_ros.nodes.latency_probe import probe
+from robossm_ros.ros.latency_probe import probe
 S = int(sys.argv[3])
 frames = {"agentview": np.zeros((1, S, S, 3), np.uint8), "wrist": np.zeros((1, S, S, 3), np.uint8),
           "proprio": np.zeros((1, 9))}

@@ -72,7 +72,7 @@ def test_help_prints_usage_and_exits_without_starting_dds(ros_install):
     import subprocess
     import sys
 
-    from robossm_ros.nodes.launcher import resolve_executable, ros_environment
+    from robossm_ros.ros.launcher import resolve_executable, ros_environment
 
     for module, words in (("policy_node", ["usage: policy_node", "autostart", "proprio_joint_names",
                                            "wrist.transport", "~/change_state", "--params-file"]),

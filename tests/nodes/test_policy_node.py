@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from robossm_ros.nodes.launcher import Launcher, resolve_executable
+from robossm_ros.ros.launcher import Launcher, resolve_executable
 
 pytestmark = pytest.mark.ros
 

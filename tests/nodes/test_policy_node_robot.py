@@ -24,7 +24,7 @@ import time
 import numpy as np
 import pytest
 
-from robossm_ros.nodes.launcher import Launcher
+from robossm_ros.ros.launcher import Launcher
 
 pytestmark = pytest.mark.ros
 

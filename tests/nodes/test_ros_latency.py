@@ -35,7 +35,7 @@ def test_latency_bench_with_robot_sized_cameras(ros_install, tiny_checkpoint, pr
     import sys
     from pathlib import Path
 
-    from robossm_ros.nodes.launcher import ros_environment
+    from robossm_ros.ros.launcher import ros_environment
 
     root = Path(__file__).resolve().parents[2]
     out = tmp_path / "lat_cam.json"

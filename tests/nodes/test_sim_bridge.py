@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from robossm_ros.nodes.launcher import Launcher
+from robossm_ros.ros.launcher import Launcher
 
 pytestmark = [pytest.mark.ros, pytest.mark.sim]
 

@@ -103,6 +103,15 @@ def test_partial_credit_scoring():
         suites.episode_score([], partial_credit=True)
 
 
+def test_episode_score_as_the_rollouts_apply_it():
+    """Both evaluations pass LIBERO's own success check: it is the score without partial credit."""
+    assert suites.episode_score([True, False], partial_credit=True, success=False) == 0.5
+    assert suites.episode_score([], partial_credit=False, success=True) == 1.0
+    assert suites.episode_score([], partial_credit=True, success=False) == 0.0
+    assert suites.uses_partial_credit("libero_long") and not suites.uses_partial_credit("libero_object")
+    assert not suites.uses_partial_credit("libero_90")  # a LIBERO benchmark name, no project suite
+
+
 @pytest.mark.sim
 def test_every_task_exists_in_libero():
     suites.validate_against_libero()

@@ -19,11 +19,21 @@ Used by ``robossm bench ros`` (robossm_ros/bench/ros_latency.py).
 """
 from __future__ import annotations
 
+import io
 import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from PIL import Image as PILImage
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CompressedImage, Image, JointState
+
+from robossm_ros.nodes import convert
+from robossm_ros.nodes.discovery import default_local_discovery
 
 
 @dataclass
@@ -55,8 +65,6 @@ RELIABLE_DEPTH = 2
 def robot_frame(small: np.ndarray, hw: tuple[int, int], seed: int = 0) -> np.ndarray:
     """``small`` (S, S, 3) upscaled (nearest) into the centred square of an ``hw`` RGB frame, a colour
     gradient around it."""
-    from PIL import Image as PILImage
-
     h, w = hw
     side = min(h, w)
     rng = np.random.default_rng(seed)
@@ -72,11 +80,6 @@ def robot_frame(small: np.ndarray, hw: tuple[int, int], seed: int = 0) -> np.nda
 
 def camera_messages(frames: np.ndarray, hw: tuple[int, int], fmt: str, n: int = 20, quality: int = 90) -> list:
     """The first ``n`` of ``frames`` (T, S, S, 3) as a robot camera's messages (see the module docstring)."""
-    import io
-
-    from PIL import Image as PILImage
-    from sensor_msgs.msg import CompressedImage, Image
-
     if fmt not in CAMERA_FORMATS:
         raise ValueError(f"camera format must be one of {CAMERA_FORMATS}, got {fmt!r}")
     out = []
@@ -110,15 +113,6 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
         camera_reliable: raw frames published reliably (needed with Fast DDS's default transports, see
             config/fastdds_large_frames.xml); False: best effort, as a camera driver's sensor-data QoS.
     """
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-    from sensor_msgs.msg import CompressedImage, Image, JointState
-
-    from robossm_ros.nodes import convert
-    from robossm_ros.nodes.launcher import default_local_discovery
-
     ctx = rclpy.Context()
     default_local_discovery()  # DDS on loopback unless the user set a discovery range
     rclpy.init(context=ctx, domain_id=domain_id)

@@ -1,6 +1,6 @@
 """The evaluation's own rclpy node: waits for the node processes, drives episodes, collects outcomes.
 
-Used by ``robossm eval --over-ros`` (robossm_ros.nodes.eval_over_ros). policy_node is a lifecycle node
+Used by ``robossm eval --over-ros`` (robossm_ros.ros.eval_over_ros). policy_node is a lifecycle node
 started unconfigured: this node configures it (a refusal is reported with the reason the node logged)
 and activates it, and at the end deactivates and shuts it down, through its ~/change_state service.
 Episodes are started through the bridge's services; the bridge itself calls the policy's ``~/reset``
@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 
 import rclpy
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -25,7 +27,7 @@ from std_srvs.srv import Trigger
 
 from robossm_ros.eval.video import write_video
 from robossm_ros.nodes import convert
-from robossm_ros.nodes.launcher import default_local_discovery
+from robossm_ros.nodes.discovery import default_local_discovery
 
 OUTCOME_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -122,9 +124,6 @@ class Orchestrator:
     def lifecycle(self, node: str, transition: str, timeout_s: float) -> bool:
         """Ask lifecycle node ``node`` (e.g. "/policy_node") for ``transition`` ("configure", "activate",
         "deactivate", "cleanup", "shutdown"); True if it succeeded."""
-        from lifecycle_msgs.msg import Transition
-        from lifecycle_msgs.srv import ChangeState
-
         ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
                "deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP}
         req = ChangeState.Request()

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import pytest
 
-from robossm_ros.nodes.eval_over_ros import OverRosConfig, compare, run_in_process, run_over_ros
+from robossm_ros.ros.eval_over_ros import OverRosConfig, compare, run_in_process, run_over_ros
 
-from .conftest import TINY_IMAGE
+from tests.nodes.conftest import TINY_IMAGE
 
 pytestmark = [pytest.mark.ros, pytest.mark.sim]
 
@@ -33,7 +33,7 @@ def test_default_init_states_skip_the_prompt_scenes():
     """Without --init-state the episodes start where no prompt bag was recorded."""
     from pathlib import Path
 
-    from robossm_ros.nodes.eval_over_ros import resolve_init_states, resolve_prompt
+    from robossm_ros.ros.eval_over_ros import resolve_init_states, resolve_prompt
 
     root = Path(__file__).resolve().parents[2] / "bags" / "libero_object"
     task = root / "pick_up_the_cream_cheese_and_place_it_in_the_basket"

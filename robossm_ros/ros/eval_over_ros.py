@@ -1,7 +1,7 @@
 """``robossm eval --over-ros``: evaluate a policy through the real nodes, over DDS on loopback.
 
 Starts ``sim_bridge_node`` and ``policy_node`` as processes (resolved like ``ros2 run``, see
-:mod:`robossm_ros.nodes.launcher`), configures and activates the policy node through its lifecycle
+:mod:`robossm_ros.ros.launcher`), configures and activates the policy node through its lifecycle
 transitions (deactivate and shutdown at the end), runs K episodes of one task from consecutive LIBERO init states
 with a prompt of N demonstration bags, and prints the per-episode outcomes and the success rate as
 JSON. In ``lockstep`` mode the result equals the in-process evaluation
@@ -10,18 +10,34 @@ the bridge advances one step per action answering its latest observation, and ca
 ``~/reset`` before each episode's first observation. ``--compare-in-process`` runs that in-process
 evaluation too and reports whether every episode matched.
 
-ROS-free at import (rclpy is imported when a run starts), so the ``robossm`` CLI can register it.
-Hooks for the CLI: :func:`add_arguments` + :func:`run_from_args`, or :func:`register` for both.
+ROS-free at import (rclpy is imported when a run starts), so the ``robossm`` CLI can register it:
+:data:`WAY` is the ``--over-ros`` way of ``robossm eval`` (its own options, :func:`run_from_args`).
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import signal
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from robossm_ros.data.bagio import find_bags, read_episode, summarize_bag
+from robossm_ros.eval.cli import Way
+from robossm_ros.eval.rollout import clip_action, run_episode
+from robossm_ros.eval.runner import language_of
+from robossm_ros.jsonl import append_jsonl
+from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info, resolve_checkpoint
+from robossm_ros.models.language import embed
+from robossm_ros.ros.launcher import Launcher
+from robossm_ros.sim import suites
+from robossm_ros.sim.libero_env import LiberoEnv
 
 MODES = ("lockstep", "realtime")
 COMPARED = ("init_state", "success", "steps", "score")  # fields in-process and over-ROS must share
@@ -95,8 +111,6 @@ def resolve_image_size(cfg: OverRosConfig) -> int:
     Raises:
         CheckpointError: the checkpoint cannot be read; ValueError: ``cfg.image_size`` is set and differs.
     """
-    from robossm_ros.models.checkpoint import read_checkpoint_info, resolve_checkpoint
-
     size = int(read_checkpoint_info(cfg.checkpoint)["config"]["encoder"]["image_size"])
     if cfg.image_size and cfg.image_size != size:
         raise ValueError(f"--image-size {cfg.image_size}, but {resolve_checkpoint(cfg.checkpoint)} takes "
@@ -110,8 +124,6 @@ def resolve_prompt(cfg: OverRosConfig) -> list[str]:
     Raises:
         BagError: a source matches nothing; ValueError: fewer bags than ``prompt_demos``.
     """
-    from robossm_ros.data.bagio import find_bags
-
     # absolute paths: the node process and this one must read (and order) the same bags
     bags = [str(Path(b).resolve()) for b in find_bags(cfg.prompt_bags)]
     if cfg.prompt_demos:
@@ -126,8 +138,6 @@ def resolve_init_states(cfg: OverRosConfig, bags: list[str]) -> list[int]:
     bag came from, skipping the prompt's init states."""
     if cfg.init_state >= 0:
         return [cfg.init_state + k for k in range(cfg.episodes)]
-    from robossm_ros.data.bagio import summarize_bag
-
     used = set()
     for b in bags:
         info = summarize_bag(b).info
@@ -142,8 +152,6 @@ def resolve_init_states(cfg: OverRosConfig, bags: list[str]) -> list[int]:
 
 
 def resolve_task(cfg: OverRosConfig) -> str:
-    from robossm_ros.sim import suites
-
     return cfg.task or suites.get_suite(cfg.suite).test_tasks[0]
 
 
@@ -155,13 +163,8 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
         RuntimeError: a node died or did not come up (with the tail of its log).
         TimeoutError: an episode did not finish within its time limit.
     """
-    from robossm_ros.models.checkpoint import resolve_checkpoint
-    from robossm_ros.nodes.launcher import Launcher
-    from robossm_ros.nodes.orchestrator import Orchestrator
-
-    from robossm_ros.eval.runner import language_of
-
-    from robossm_ros.jsonl import append_jsonl
+    # rclpy: imported when a run starts, so that this module (and the `robossm` CLI) loads without ROS
+    from robossm_ros.ros.orchestrator import Orchestrator
 
     image_size = resolve_image_size(cfg)
     cfg = replace(cfg, image_size=image_size)  # the record shows the size actually rendered
@@ -198,8 +201,6 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
 
 
 def _default_timeout(cfg: OverRosConfig) -> float:
-    from robossm_ros.sim import suites
-
     steps = cfg.max_steps or suites.max_steps(cfg.suite)
     return 3.0 * steps + 60.0
 
@@ -207,21 +208,11 @@ def _default_timeout(cfg: OverRosConfig) -> float:
 # ------------------------------------------------------------------------------------ in process
 def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
     """The same evaluation without ROS: :func:`robossm_ros.eval.rollout.run_episode` per init state."""
-    from robossm_ros.data.bagio import read_episode
-    from robossm_ros.eval.rollout import run_episode
-    from robossm_ros.models.checkpoint import load_policy
-    from robossm_ros.nodes.rollout import partial_credit
-    from robossm_ros.sim.libero_env import LiberoEnv
-
     bags = resolve_prompt(cfg)
     task = resolve_task(cfg)
-    from robossm_ros.eval.runner import language_of
-
     policy = load_policy(cfg.checkpoint, device=cfg.device)
     language = None
     if policy.config.use_language:  # what the node embeds from its `instruction` parameter
-        from robossm_ros.models.language import embed
-
         language = embed([language_of(cfg.suite, task)])[0]
     if policy.config.use_prompts:
         state = policy.prefill([read_episode(b) for b in bags], gamma=cfg.gamma, language=language)  # node order
@@ -235,7 +226,7 @@ def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
         for k, init in enumerate(resolve_init_states(cfg, bags)):
             recorder = _ActionDigest(policy)
             out = run_episode(env, recorder, state, init, gamma=cfg.gamma,
-                              partial_credit=partial_credit(cfg.suite))
+                              partial_credit=suites.uses_partial_credit(cfg.suite))
             out.update(episode=k, actions_sha256=recorder.hexdigest())
             outcomes.append(out)
             progress(f"in-process episode {k + 1}/{cfg.episodes}: success={out['success']} steps={out['steps']}")
@@ -248,16 +239,10 @@ class _ActionDigest:
     """Wraps a policy; hashes each action as the simulator receives it (clipped, float64)."""
 
     def __init__(self, policy):
-        import hashlib
-
         self.policy = policy
         self._h = hashlib.sha256()
 
     def step(self, obs, state, **kwargs):
-        import numpy as np
-
-        from robossm_ros.eval.rollout import clip_action
-
         action, state = self.policy.step(obs, state, **kwargs)
         self._h.update(clip_action(np.asarray(action, np.float64).reshape(-1)).tobytes())
         return action, state
@@ -290,53 +275,64 @@ def compare(ros: dict, local: dict) -> list[str]:
     return diffs
 
 
-# ------------------------------------------------------------------------------------ CLI hooks
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``robossm eval --over-ros`` (the lead's eval CLI adds ``--over-ros`` itself)."""
-    p.add_argument("--checkpoint", required=True, help="policy checkpoint (.safetensors or its directory)")
-    p.add_argument("--prompt-bags", nargs="+", required=True, metavar="PATH",
-                   help="bag files, directories of bags or globs")
-    p.add_argument("--prompt-demos", type=int, default=0, metavar="N", help="use the first N bags (0: all)")
-    p.add_argument("--suite", default="libero_object")
-    p.add_argument("--task", default="", help="LIBERO task name (default: the suite's first test task)")
-    p.add_argument("--episodes", type=int, default=1, metavar="K")
-    p.add_argument("--init-state", type=int, default=-1,
-                   help="first LIBERO init state (default: the first no prompt bag came from)")
-    p.add_argument("--max-steps", type=int, default=0, help="episode limit (0: the suite's)")
-    p.add_argument("--image-size", type=int, default=0,
-                   help="camera resolution (default: the checkpoint's; another value is an error)")
-    p.add_argument("--mode", choices=MODES, default="lockstep")
-    p.add_argument("--gamma", type=float, default=1.0)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--install", default=None, help="colcon install base (default: $ROBOSSM_INSTALL or ./install)")
-    p.add_argument("--video-dir", default=None, help="write a GIF of the agentview camera per episode here")
-    p.add_argument("--log-dir", default=None, help="directory for the node logs")
-    p.add_argument("--out", default=None, help="also write the results JSON to this file")
-    p.add_argument("--episodes-jsonl", default=None, metavar="PATH",
-                   help="append each finished episode here as one JSON line (default: OUT with suffix "
-                        ".episodes.jsonl when --out is given, else LOG_DIR/episodes.jsonl)")
-    p.add_argument("--compare-in-process", action="store_true",
-                   help="also run the in-process evaluation and fail unless every episode matches")
+# ------------------------------------------------------------------------------------ CLI
+def add_arguments(p) -> list[argparse.Action]:
+    """The options only ``robossm eval --over-ros`` takes (those it shares, ``--checkpoint``, ``--suite``,
+    ``--prompt-demos``, ... are ``robossm eval``'s, see :data:`WAY`); returns them."""
+    return [
+        p.add_argument("--prompt-bags", nargs="+", metavar="PATH",
+                       help="bag files, directories of bags or globs (required)"),
+        p.add_argument("--task", default="", help="LIBERO task name (default: the suite's first test task)"),
+        p.add_argument("--init-state", type=int, default=-1,
+                       help="first LIBERO init state (default: the first no prompt bag came from)"),
+        p.add_argument("--image-size", type=int, default=0,
+                       help="camera resolution (default: the checkpoint's; another value is an error)"),
+        p.add_argument("--mode", choices=MODES, default="lockstep"),
+        p.add_argument("--install", default=None,
+                       help="colcon install base (default: $ROBOSSM_INSTALL or ./install)"),
+        p.add_argument("--video-dir", default=None, help="write a GIF of the agentview camera per episode here"),
+        p.add_argument("--log-dir", default=None, help="directory for the node logs"),
+        p.add_argument("--episodes-jsonl", default=None, metavar="PATH",
+                       help="append each finished episode here as one JSON line (default: OUT with suffix "
+                            ".episodes.jsonl when --out is given, else LOG_DIR/episodes.jsonl)"),
+        p.add_argument("--compare-in-process", action="store_true",
+                       help="also run the in-process evaluation and fail unless every episode matches"),
+    ]
+
+
+def _one(values: list, flag: str):
+    """The single value of a shared option that takes a list elsewhere (``--prompt-demos 1,2,4``)."""
+    if len(values) != 1:
+        raise ValueError(f"--over-ros takes one {flag} value, got {values}")
+    return values[0]
 
 
 def config_from_args(args: argparse.Namespace) -> OverRosConfig:
+    """Raises: ValueError: several --checkpoint, --prompt-demos or --gamma values, or a bad value."""
     return OverRosConfig(
-        checkpoint=args.checkpoint, prompt_bags=list(args.prompt_bags), prompt_demos=args.prompt_demos,
-        suite=args.suite, task=args.task, episodes=args.episodes, init_state=args.init_state,
-        max_steps=args.max_steps, image_size=args.image_size, mode=args.mode, gamma=args.gamma,
-        device=args.device, seed=args.seed, install=args.install, video_dir=args.video_dir,
-        log_dir=args.log_dir, episodes_jsonl=args.episodes_jsonl or (
+        checkpoint=_one(args.checkpoint, "--checkpoint"), prompt_bags=list(args.prompt_bags),
+        prompt_demos=_one(args.prompt_demos, "--prompt-demos"), suite=args.suite, task=args.task,
+        episodes=args.episodes, init_state=args.init_state, max_steps=args.max_steps, image_size=args.image_size,
+        mode=args.mode, gamma=_one(args.gamma, "--gamma"), device=args.device, seed=args.seed,
+        install=args.install, video_dir=args.video_dir, log_dir=args.log_dir,
+        episodes_jsonl=args.episodes_jsonl or (
             str(Path(args.out).with_suffix(".episodes.jsonl")) if args.out else None))
 
 
 def run_from_args(args: argparse.Namespace) -> int:
     """Run from parsed arguments; prints the results JSON; returns an exit code."""
+    if not args.checkpoint or not args.prompt_bags:
+        print("robossm eval --over-ros: --checkpoint and --prompt-bags are required", file=sys.stderr)
+        return 2
+
+    try:
+        cfg = config_from_args(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
     def progress(msg):
         print(msg, file=sys.stderr, flush=True)
-
-    import signal
-    import threading
 
     def on_sigterm(signum, frame):  # stop like Ctrl-C: the launcher then stops both nodes cleanly
         raise KeyboardInterrupt
@@ -344,7 +340,6 @@ def run_from_args(args: argparse.Namespace) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, on_sigterm)
     try:
-        cfg = config_from_args(args)
         result = run_over_ros(cfg, progress)
         if args.compare_in_process:
             local = run_in_process(cfg, progress)
@@ -372,17 +367,10 @@ def run_from_args(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(parser: argparse.ArgumentParser) -> None:
-    """Add the options to ``parser`` and set ``func=run_from_args`` (e.g. an ``eval ros`` subparser)."""
-    add_arguments(parser)
-    parser.set_defaults(func=run_from_args)
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="robossm eval --over-ros", description=__doc__.splitlines()[0])
-    register(parser)
-    return run_from_args(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+WAY = Way(
+    "--over-ros", "the same episodes through sim_bridge_node + policy_node over DDS (the ROS-side harness)",
+    add_arguments, frozenset({"checkpoint", "suite", "prompt_demos", "gamma", "episodes", "max_steps", "device",
+                              "seed", "out"}),
+    run_from_args,
+    defaults={"suite": "libero_object", "prompt_demos": [0], "gamma": [1.0], "episodes": 1, "max_steps": 0,
+              "seed": 0})

@@ -23,11 +23,14 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
+import threading
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from robossm_ros.nodes.discovery import DISCOVERY_RANGE_VAR
+from robossm_ros.workers import PARENT_PID_VAR, pdeathsig_preexec
 
 PACKAGE = "robossm_ros"
 # ROS 2 domain ids that map to valid UDP ports on every platform are 0-101 (and 215-232); 0 is
@@ -76,30 +79,6 @@ class DomainLease:
 
 
 # ------------------------------------------------------------------------------------ environment
-DISCOVERY_RANGE_VAR = "ROS_AUTOMATIC_DISCOVERY_RANGE"
-
-
-def default_local_discovery(env: dict[str, str] | None = None) -> str:
-    """Confine DDS discovery to loopback unless the user chose a range: call before ``rclpy.init``.
-
-    Every process of this package that initialises rclpy itself (the node executables through
-    :mod:`robossm_ros.nodes.spin`, the parent of ``robossm eval --over-ros``, ``robossm bags play``,
-    the latency probe) calls this first: when ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is unset or empty it
-    becomes ``LOCALHOST`` (rcl reads it at ``rclpy.init``); a value the user set (``SUBNET`` to reach
-    other machines, ``OFF``, ...) is kept.
-
-    Args:
-        env: the environment to update (default ``os.environ``, which is what rcl reads).
-
-    Returns:
-        the effective range.
-    """
-    env = os.environ if env is None else env
-    if not env.get(DISCOVERY_RANGE_VAR, "").strip():
-        env[DISCOVERY_RANGE_VAR] = "LOCALHOST"
-    return env[DISCOVERY_RANGE_VAR]
-
-
 def package_prefix(install: str | Path) -> Path:
     """The package prefix inside a colcon install base (``<install>/robossm_ros``) or the prefix itself.
 
@@ -134,7 +113,7 @@ def ros_environment(domain_id: int, install: str | Path | None = None,
         base: environment to start from (default os.environ).
     """
     env = dict(os.environ if base is None else base)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env[DISCOVERY_RANGE_VAR] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)  # ignored by these wheels, and rcl warns when both are set
     env["ROS_DOMAIN_ID"] = str(int(domain_id))
     env["PYTHONUNBUFFERED"] = "1"  # node logs reach the log file as they happen
@@ -175,6 +154,7 @@ def resolve_executable(name: str, env: dict[str, str] | None = None) -> Path:
         FileNotFoundError: the package is not on AMENT_PREFIX_PATH, or it has no such executable
             (lists the executables it has).
     """
+    # a ROS package, imported here so that the launcher (and `robossm --help`) loads without one
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
     env = env if env is not None else dict(os.environ)
@@ -269,10 +249,6 @@ class NodeProcess:
 
     def __init__(self, cmd: list[str], env: dict[str, str], log_path: str | Path, name: str):
         self.cmd, self.name, self.log_path = list(cmd), name, Path(log_path)
-        import threading
-
-        from robossm_ros.workers import PARENT_PID_VAR, pdeathsig_preexec
-
         self._log = open(self.log_path, "ab")
         # The node must not outlive this process (a SIGKILLed evaluation left both nodes running under
         # PID 1): the kernel sends it SIGTERM when we die (tied to the forking thread, so only from the
@@ -386,15 +362,3 @@ class Launcher:
     def __exit__(self, *exc) -> None:
         self.close()
 
-
-def wait_until(pred, timeout_s: float, interval_s: float = 0.05, what: str = "condition") -> None:
-    """Poll ``pred()`` until true.
-
-    Raises:
-        TimeoutError: naming ``what`` after ``timeout_s``.
-    """
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"timed out after {timeout_s:.1f} s waiting for {what}")
-        time.sleep(interval_s)

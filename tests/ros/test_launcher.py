@@ -6,12 +6,12 @@ import sys
 
 import pytest
 
-from robossm_ros.nodes import launcher
-from robossm_ros.nodes.launcher import DomainLease, ros_args, ros_environment
+from robossm_ros.ros import launcher
+from robossm_ros.ros.launcher import DomainLease, ros_args, ros_environment
 
 
 def test_launcher_is_ros_free_at_import():
-    code = ("import sys, robossm_ros.nodes.launcher, robossm_ros.nodes.eval_over_ros, robossm_ros.bench.ros_latency\n"
+    code = ("import sys, robossm_ros.ros.launcher, robossm_ros.ros.eval_over_ros, robossm_ros.bench.ros_latency\n"
             "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', 'std_msgs')]\n"
             "assert not bad, bad\n")
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -59,7 +59,7 @@ def test_resolves_installed_executables_like_ros2_run(ros_install):
 
 _PARENT = r'''
 import os, subprocess, sys, time
-from robossm_ros.nodes.launcher import NodeProcess
+from robossm_ros.ros.launcher import NodeProcess
 how, log = sys.argv[1], sys.argv[2]
 if how == "pdeathsig":  # what the launcher does: the kernel signals the child when we die
     p = NodeProcess([sys.executable, "-c", "import time; time.sleep(120)"], dict(os.environ), log, "sleeper")
