@@ -8,7 +8,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CORE_MODULES = [
     "robossm_ros", "robossm_ros.cli", "robossm_ros.resources", "robossm_ros.data.episode",
-    "robossm_ros.models.policy", "robossm_ros.models.checkpoint", "robossm_ros.data.bagio",
+    "robossm_ros.models.policy", "robossm_ros.models.checkpoint", "robossm_ros.data.bag_format",
+    "robossm_ros.data.bag_integrity", "robossm_ros.data.bag_write", "robossm_ros.data.bag_messages",
+    "robossm_ros.data.bag_read", "robossm_ros.data.bag_discovery", "robossm_ros.data.bag_summary",
     "robossm_ros.sim.libero_env", "robossm_ros.sim.suites",
 ]
 

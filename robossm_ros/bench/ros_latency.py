@@ -59,7 +59,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _episodes(bags: list[str], n: int):
-    from robossm_ros.data.bagio import read_episodes
+    from robossm_ros.data.bag_discovery import read_episodes
 
     eps = list(read_episodes(bags))
     return [eps[i % len(eps)] for i in range(n)], len(eps)
@@ -72,7 +72,7 @@ def bench_prefill(checkpoint: str, bags: list[str], counts: list[int], repeat: i
 
     if threads > 0:
         torch.set_num_threads(threads)
-    from robossm_ros.data.bagio import find_bags, read_episodes
+    from robossm_ros.data.bag_discovery import find_bags, read_episodes
     from robossm_ros.models.checkpoint import load_policy
 
     policy = load_policy(checkpoint, device=device)
@@ -116,7 +116,7 @@ def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, ste
     import numpy as np
     import torch
 
-    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.eval.rollout import policy_obs
     from robossm_ros.models.checkpoint import load_policy
 
@@ -160,7 +160,8 @@ def bench_conversion(bags: list[str], camera_hw: tuple[int, int], image_size: in
     in this process, exactly as policy_node does (convert.camera_msg_to_array)."""
     import numpy as np
 
-    from robossm_ros.data.bagio import find_bags, read_episode
+    from robossm_ros.data.bag_discovery import find_bags
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.nodes import convert
     from robossm_ros.nodes.camera import CameraFit
     from robossm_ros.nodes.latency_probe import camera_messages
@@ -192,7 +193,8 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
 
     import numpy as np
 
-    from robossm_ros.data.bagio import find_bags, read_episode
+    from robossm_ros.data.bag_discovery import find_bags
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.nodes.latency_probe import probe
     from robossm_ros.nodes.launcher import Launcher
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import torch
 
-from robossm_ros.data import bagio
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.episode import CAMERAS
 from robossm_ros.models.checkpoint import save_policy
@@ -47,7 +47,7 @@ def synthetic_bags(root: Path, image_size: int, demo_len: int, tasks: int = 2, d
         for d in range(demos):
             ep = synthetic_episode(steps=demo_len, image_size=image_size, seed=100 * t + d, noise=3.0)
             ep.info = dataclasses.replace(ep.info, suite="bench", task=f"task_{t}", init_state_index=d)
-            bagio.write_episode(root / f"task_{t}" / f"demo_{d:03d}", ep)
+            write_episode(root / f"task_{t}" / f"demo_{d:03d}", ep)
     return root
 
 

@@ -19,7 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from robossm_ros.data.bagio import BagError, find_bags, read_episode, summarize_bag, write_episode
+from robossm_ros.data.bag_discovery import find_bags
+from robossm_ros.data.bag_format import BagError
+from robossm_ros.data.bag_read import read_episode
+from robossm_ros.data.bag_summary import summarize_bag
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.contract import TopicMap, load_contract
 from robossm_ros.data.episode import Episode, EpisodeInfo
 

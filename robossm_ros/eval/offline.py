@@ -96,7 +96,7 @@ def offline_sweep(checkpoints: list[tuple[str, str]], bag_root: str | Path, task
     Raises:
         ValueError: a task with no bags, fewer than ``queries`` + N bags, or fewer than two tasks.
     """
-    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.eval.runner import bags_by_task
     from robossm_ros.models.checkpoint import checkpoint_digest, load_policy
 

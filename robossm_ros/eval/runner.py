@@ -25,11 +25,12 @@ ROUND = 5  # episodes per point per round of the job order (see evaluate)
 def bags_by_task(bag_root: str | Path) -> dict[str, tuple[list[Path], dict[Path, int]]]:
     """Every bag under ``bag_root`` by task (its demo_info's, else its directory's name): the task's
     bags (sorted) and the init state each came from (-1 when unknown). One pass over the bags."""
-    from robossm_ros.data import bagio
+    from robossm_ros.data.bag_discovery import find_bags
+    from robossm_ros.data.bag_summary import summarize_bag
 
     out: dict[str, tuple[list[Path], dict[Path, int]]] = {}
-    for bag in bagio.find_bags(bag_root):
-        info = bagio.summarize_bag(bag).info
+    for bag in find_bags(bag_root):
+        info = summarize_bag(bag).info
         name = info.task if info and info.task else bag.parent.name
         pool, init_of = out.setdefault(name, ([], {}))
         pool.append(bag)
@@ -54,9 +55,9 @@ def in_rounds(jobs: list[tuple], points: list[Point], round_size: int | None = N
 
 @functools.lru_cache(maxsize=4096)
 def _init_of_bag(path: str) -> int:
-    from robossm_ros.data import bagio
+    from robossm_ros.data.bag_summary import summarize_bag
 
-    info = bagio.summarize_bag(path).info
+    info = summarize_bag(path).info
     return int(info.init_state_index) if info else -1
 
 
@@ -81,12 +82,12 @@ def _env(suite: str, task: str, image_size: int, max_steps: int | None):
 
 
 def _prompt_state(point: Point, prompt_bags: list[str], device: str):
-    from robossm_ros.data import bagio
+    from robossm_ros.data.bag_read import read_episode
 
     key = ("prompt", point.key())
     if key not in _W:
         policy = _policy(point.checkpoint, device)
-        episodes = [bagio.read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
+        episodes = [read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
         language = None
         if policy.config.use_language:  # the `w/ lang` and MTL variants: the prompt task's instruction
             from robossm_ros.models.language import embed
@@ -144,10 +145,10 @@ def _task_stem(task: str) -> str:
 
 
 def _tsne(policy, point: Point, prompt_bags: list[str], trace: list[dict], path: Path) -> Path:
-    from robossm_ros.data import bagio
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.eval.latent import trajectory_features, tsne_plot
 
-    prompt = [bagio.read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
+    prompt = [read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
     rollout = {k: np.stack([o[k] for o in trace]) for k in ("agentview", "wrist", "proprio")}
     language = None
     if policy.config.use_language:

@@ -25,7 +25,8 @@ import sys
 import time
 from pathlib import Path
 
-from robossm_ros.data.bagio import BagError, read_raw_messages
+from robossm_ros.data.bag_format import BagError
+from robossm_ros.data.bag_messages import read_raw_messages
 from robossm_ros.data.contract import REQUIRED_ROLES, TopicMap, load_contract
 
 

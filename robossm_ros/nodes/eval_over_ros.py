@@ -110,7 +110,7 @@ def resolve_prompt(cfg: OverRosConfig) -> list[str]:
     Raises:
         BagError: a source matches nothing; ValueError: fewer bags than ``prompt_demos``.
     """
-    from robossm_ros.data.bagio import find_bags
+    from robossm_ros.data.bag_discovery import find_bags
 
     # absolute paths: the node process and this one must read (and order) the same bags
     bags = [str(Path(b).resolve()) for b in find_bags(cfg.prompt_bags)]
@@ -126,7 +126,7 @@ def resolve_init_states(cfg: OverRosConfig, bags: list[str]) -> list[int]:
     bag came from, skipping the prompt's init states."""
     if cfg.init_state >= 0:
         return [cfg.init_state + k for k in range(cfg.episodes)]
-    from robossm_ros.data.bagio import summarize_bag
+    from robossm_ros.data.bag_summary import summarize_bag
 
     used = set()
     for b in bags:
@@ -207,7 +207,7 @@ def _default_timeout(cfg: OverRosConfig) -> float:
 # ------------------------------------------------------------------------------------ in process
 def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
     """The same evaluation without ROS: :func:`robossm_ros.eval.rollout.run_episode` per init state."""
-    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.eval.rollout import run_episode
     from robossm_ros.models.checkpoint import load_policy
     from robossm_ros.nodes.rollout import partial_credit

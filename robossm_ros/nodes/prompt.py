@@ -24,7 +24,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from robossm_ros.data.bagio import read_episodes
+from robossm_ros.data.bag_discovery import read_episodes
 from robossm_ros.data.episode import Episode
 from robossm_ros.models.finite import proprio_problem, state_problem
 
@@ -221,7 +221,8 @@ class PromptManager:
 
 def instruction_from_bags(sources: list[str]) -> str:
     """The language instruction recorded in the first bag of ``sources`` (its demo_info), or ""."""
-    from robossm_ros.data.bagio import find_bags, summarize_bag
+    from robossm_ros.data.bag_discovery import find_bags
+    from robossm_ros.data.bag_summary import summarize_bag
 
     if not sources:
         return ""

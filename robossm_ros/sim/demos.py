@@ -7,7 +7,7 @@ Pipeline per (task, init state), one simulator per worker process:
 2. replay the same actions from the same (seeded) init state with both cameras on, recording the
    observation before every action, and check the replay succeeds at the same step (MuJoCo is
    deterministic, so it does; a mismatch is discarded and reported);
-3. write the Episode with ``robossm_ros.data.bagio.write_episode`` (atomic: the bag appears
+3. write the Episode with ``robossm_ros.data.bag_write.write_episode`` (atomic: the bag appears
    under its final name only when complete).
 
 Layout: ``OUT/<suite>/<task>/demo_<init:03d>`` (a bag directory). Demo i of a task comes from
@@ -232,7 +232,7 @@ def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_s
     """One expert attempt; with ``out`` set, a success is re-rendered and written as a bag.
 
     Runs in a worker process (or inline). ``writer(path, episode)`` defaults to
-    ``robossm_ros.data.bagio.write_episode``.
+    ``robossm_ros.data.bag_write.write_episode``.
     """
     from robossm_ros.sim.experts import expert_for, run_expert
 
@@ -250,7 +250,7 @@ def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_s
             result.success, result.note = False, str(exc)
         else:
             if writer is None:
-                from robossm_ros.data.bagio import write_episode as writer
+                from robossm_ros.data.bag_write import write_episode as writer
             path = demo_path(out, suite, task, init_state_index)
             try:
                 writer(path, episode)
@@ -394,7 +394,7 @@ def generate(cfg: GenerateConfig, writer: Callable | None = None, progress: bool
 
     Args:
         cfg: the settings.
-        writer: ``(path, Episode) -> None``; default ``bagio.write_episode``. With workers > 1
+        writer: ``(path, Episode) -> None``; default ``bag_write.write_episode``. With workers > 1
             it must be picklable (a module-level function).
         progress: show a tqdm bar.
 

@@ -103,12 +103,13 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
         skip_bad: skip unreadable bags (listed on stderr) instead of failing.
 
     Raises:
-        ValueError / robossm_ros.data.bagio.BagError: a bag is unreadable or has another image size.
+        ValueError / robossm_ros.data.bag_format.BagError: a bag is unreadable or has another image size.
     """
-    from robossm_ros.data import bagio
+    from robossm_ros.data.bag_discovery import find_bags
+    from robossm_ros.data.bag_read import read_episode
 
     cache_dir = Path(cache_dir)
-    bags = [b.resolve() for b in bagio.find_bags(bag_roots)]
+    bags = [b.resolve() for b in find_bags(bag_roots)]
     fp = fingerprint(bags, image_size)
     if (cache_dir / "index.json").is_file():
         try:
@@ -127,7 +128,7 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
     try:
         for bag in tqdm(bags, desc="caching demo bags", unit="bag", disable=quiet):
             try:
-                ep = bagio.read_episode(bag)
+                ep = read_episode(bag)
             except ValueError as exc:
                 if not skip_bad:
                     raise

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robossm_ros.data import bagio
+from robossm_ros.data import bag_read, bag_write
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.contract import TopicMap
 
@@ -109,7 +109,7 @@ def corpus(tmp_path_factory, good_episode):
     from tests.data.test_bagio import demo_streams, write_raw_bag
 
     root = tmp_path_factory.mktemp("bad_bags")
-    good = bagio.write_episode(root / "good", good_episode)
+    good = bag_write.write_episode(root / "good", good_episode)
     mcap = next(good.glob("*.mcap"))
     data = mcap.read_bytes()
     bags = {"good": good}
@@ -139,7 +139,7 @@ def corpus(tmp_path_factory, good_episode):
     bags["missing_topic"] = write_raw_bag(root / "missing_topic", demo_streams(good_episode, drop="wrist_image"))
     bags["wrong_encoding"] = write_raw_bag(root / "wrong_encoding", demo_streams(good_episode, encoding="bgr8"))
     bags["short_stream"] = write_raw_bag(root / "short_stream", demo_streams(good_episode, short="action", with_info=True))
-    bags["wrong_size"] = bagio.write_episode(root / "wrong_size", synthetic_episode(steps=6, image_size=16, seed=4))
+    bags["wrong_size"] = bag_write.write_episode(root / "wrong_size", synthetic_episode(steps=6, image_size=16, seed=4))
     for name, field, t, c, v in [("nan_joint", "joint_pos", 2, 3, float("nan")),
                                  ("inf_action", "actions", 5, 0, float("inf")),
                                  ("huge_joint_1e38", "gripper", 1, 1, 1e38),
@@ -147,7 +147,7 @@ def corpus(tmp_path_factory, good_episode):
                                  ("huge_action", "actions", 3, 6, -1e300)]:
         ep = synthetic_episode(steps=8, image_size=SIZE, seed=3)
         getattr(ep, field)[t, c] = v
-        bagio._write_bag(root / name, ep, TopicMap())  # what another recorder could write: unchecked
+        bag_write._write_bag(root / name, ep, TopicMap())  # what another recorder could write: unchecked
         bags[name] = root / name
     loop = root / "loop_dir"
     shutil.copytree(good, loop / "task" / "demo_000")
@@ -344,7 +344,7 @@ def test_bad_bag_reads_leave_the_files_alone(corpus):
         if name in ("loop_dir", "loop_only", "empty_dir"):
             continue
         with contextlib.suppress(ValueError):
-            bagio.read_episode(path)
+            bag_read.read_episode(path)
     assert before == {k: tree_digest(v) for k, v in bags.items() if k not in ("loop_dir",)}
     assert sorted(os.listdir(root)) == sorted(p.name for p in bags.values())
-    assert np.isfinite(bagio.read_episode(bags["good"]).proprio).all()
+    assert np.isfinite(bag_read.read_episode(bags["good"]).proprio).all()

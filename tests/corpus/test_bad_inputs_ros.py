@@ -149,14 +149,14 @@ def test_bad_inputs_to_running_policy_nodes(ros_install, prompt_bags, tmp_path):
     from rclpy.parameter import Parameter
     from std_srvs.srv import Trigger
 
-    from robossm_ros.data import bagio
+    from robossm_ros.data import bag_read, bag_write
     from robossm_ros.data.contract import TopicMap
 
     from ..nodes.rosutil import TestNode
     from .test_bad_inputs import tree_digest
 
     good = prompt_bags[0]
-    ep = bagio.read_episode(good)
+    ep = bag_read.read_episode(good)
     lang_ckpt = _checkpoint(tmp_path / "lang", "icil-lang")
     ckpt = _checkpoint(tmp_path / "plain")
     nan_ckpt = Path(shutil.copytree(ckpt, tmp_path / "nan_ckpt"))
@@ -165,14 +165,14 @@ def test_bad_inputs_to_running_policy_nodes(ros_install, prompt_bags, tmp_path):
     w = {k: v.clone() for k, v in load_file(str(nan_ckpt / "model.safetensors")).items()}
     w["head.0.weight"][1, 2] = float("nan")
     save_file(w, str(nan_ckpt / "model.safetensors"), metadata={"format": "pt"})
-    huge = bagio.read_episode(good)
+    huge = bag_read.read_episode(good)
     huge.gripper[3, 1] = 1e38
     huge_bag = tmp_path / "huge_bag"
-    bagio._write_bag(huge_bag, huge, TopicMap())
-    nan = bagio.read_episode(good)
+    bag_write._write_bag(huge_bag, huge, TopicMap())
+    nan = bag_read.read_episode(good)
     nan.joint_pos[2, 4] = float("nan")
     nan_bag = tmp_path / "nan_bag"
-    bagio._write_bag(nan_bag, nan, TopicMap())
+    bag_write._write_bag(nan_bag, nan, TopicMap())
     loop = tmp_path / "loop_dir"
     shutil.copytree(good, loop / "t" / "demo_000")
     (loop / "t" / "up").symlink_to(loop)

@@ -17,9 +17,13 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import StoragePlugin
 
-from robossm_ros.data import bagio
-from robossm_ros.data.bagio import (BagError, find_bags, iter_episodes, read_episode, read_episodes,
-                                    summarize_bag, typestore, write_episode)
+from robossm_ros.data.bag_discovery import find_bags, iter_episodes, read_episodes
+from robossm_ros.data.bag_format import BagError, typestore
+from robossm_ros.data.bag_integrity import CHECKSUM_KEY
+from robossm_ros.data.bag_messages import read_raw_messages
+from robossm_ros.data.bag_read import read_episode
+from robossm_ros.data.bag_summary import summarize_bag
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.contract import TopicMap, load_contract
 from robossm_ros.data.episode import Episode, EpisodeInfo
 
@@ -530,7 +534,10 @@ def test_directory_with_one_bad_bag(tmp_path):
 
 
 def test_core_does_not_import_ros():
-    code = ("import sys, robossm_ros.data.bagio, robossm_ros.data.cli, robossm_ros.data.contract; "
+    code = ("import sys, robossm_ros.data.bag_format, robossm_ros.data.bag_integrity, "
+            "robossm_ros.data.bag_write, robossm_ros.data.bag_messages, robossm_ros.data.bag_read, "
+            "robossm_ros.data.bag_discovery, robossm_ros.data.bag_summary, robossm_ros.data.cli, "
+            "robossm_ros.data.contract; "
             "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', 'std_msgs')]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[2],
@@ -541,9 +548,9 @@ def test_checksum_mismatch_is_reported(tmp_path, episode):
     """Generated bags carry per-topic CRCs; a mismatch is reported, never silently accepted."""
     b = write_episode(tmp_path / "x", episode)
     meta = (b / "metadata.yaml").read_text()
-    assert bagio.CHECKSUM_KEY in meta
+    assert CHECKSUM_KEY in meta
     info = yaml.safe_load(meta)
-    sums = yaml.safe_load(info["rosbag2_bagfile_information"]["custom_data"][bagio.CHECKSUM_KEY])
+    sums = yaml.safe_load(info["rosbag2_bagfile_information"]["custom_data"][CHECKSUM_KEY])
     assert set(sums) == {"/demo_info", "/camera/agentview/image_raw", "/camera/wrist/image_raw",
                          "/joint_states", "/action"}
     tampered = meta.replace(sums["/action"], "00000000")
@@ -566,26 +573,26 @@ def test_fewer_messages_than_metadata_lists(tmp_path, episode):
 def test_raw_messages_for_players(tmp_path, episode, bag):
     """read_raw_messages: the undecoded CDR bytes a player republishes, in log order, checked like
     read_episode (missing topic, checksum) but never decoded."""
-    loc, msgs = bagio.read_raw_messages(bag)
+    loc, msgs = read_raw_messages(bag)
     assert loc == bag
     T = len(episode)
     roles = [r for _, r, _ in msgs]
     assert {r: roles.count(r) for r in set(roles)} == {r: T for r in
                                                       ("agentview_image", "wrist_image", "joint_states", "action")}
     assert [t for t, _, _ in msgs] == sorted(t for t, _, _ in msgs)
-    store = bagio.typestore()
+    store = typestore()
     first_action = next(raw for _, r, raw in msgs if r == "action")
     assert np.array_equal(store.deserialize_cdr(first_action, "sensor_msgs/msg/JointState").position,
                           episode.actions[0])
-    _, only = bagio.read_raw_messages(bag, roles=["action"])
+    _, only = read_raw_messages(bag, roles=["action"])
     assert len(only) == T and {r for _, r, _ in only} == {"action"}
     # the checks of read_episode hold here too
     b = write_raw_bag(tmp_path / "nowrist", demo_streams(episode, drop="wrist_image"))
     with pytest.raises(BagError, match=r"missing topic '/camera/wrist/image_raw' \(wrist_image\).*--topic"):
-        bagio.read_raw_messages(b, hint="Use --topic.")
+        read_raw_messages(b, hint="Use --topic.")
     b = write_episode(tmp_path / "x", episode)
     meta = (b / "metadata.yaml").read_text()
-    sums = yaml.safe_load(yaml.safe_load(meta)["rosbag2_bagfile_information"]["custom_data"][bagio.CHECKSUM_KEY])
+    sums = yaml.safe_load(yaml.safe_load(meta)["rosbag2_bagfile_information"]["custom_data"][CHECKSUM_KEY])
     (b / "metadata.yaml").write_text(meta.replace(sums["/joint_states"], "00000000"))
     with pytest.raises(BagError, match="'/joint_states': message data fails its CRC32"):
-        bagio.read_raw_messages(b)
+        read_raw_messages(b)

@@ -12,7 +12,9 @@ from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import StoragePlugin
 
 from robossm_ros.cli import main
-from robossm_ros.data.bagio import read_episode, typestore, write_episode
+from robossm_ros.data.bag_format import typestore
+from robossm_ros.data.bag_read import read_episode
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 
 

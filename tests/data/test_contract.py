@@ -6,7 +6,7 @@ import shutil
 import pytest
 import yaml
 
-from robossm_ros.data.bagio import typestore
+from robossm_ros.data.bag_format import typestore
 from robossm_ros.data.contract import ROLES, TopicMap, load_contract
 from robossm_ros.data.episode import ACTION_NAMES, CONTROL_RATE_HZ, PROPRIO_DIM
 from robossm_ros.resources import share_dir

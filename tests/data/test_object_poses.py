@@ -9,8 +9,11 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from robossm_ros.data import bagio
-from robossm_ros.data.bagio import BagError, read_episode, summarize_bag, typestore, write_episode
+from robossm_ros.data import bag_write
+from robossm_ros.data.bag_format import BagError, typestore
+from robossm_ros.data.bag_read import read_episode
+from robossm_ros.data.bag_summary import summarize_bag
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.contract import OBJECT_POSES_TYPE, ROLES, TopicMap, load_contract
 from robossm_ros.data.episode import Episode, EpisodeInfo, ObjectPoses
 
@@ -88,7 +91,7 @@ def _raw_bag(tmp_path: Path, ep: Episode, poses_msgs: list) -> Path:
 
 
 def _poses_msg(ns: int, names, poses, frame: str = "world"):
-    return bagio._object_poses_msg(typestore(), ns, frame, tuple(names), poses)
+    return bag_write._object_poses_msg(typestore(), ns, frame, tuple(names), poses)
 
 
 @pytest.mark.parametrize("kind, match", [

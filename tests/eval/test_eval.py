@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from robossm_ros.data import bagio
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.eval import report
 from robossm_ros.eval.protocol import Point, ResultsFile, select_init_states, select_prompt
@@ -67,7 +67,7 @@ def test_evaluate_in_libero_writes_traceable_results_and_resumes(tmp_path):
     for i in range(3):
         ep = synthetic_episode(steps=10, image_size=64, seed=i, noise=0)
         ep.info = dataclasses.replace(ep.info, suite="libero_object", task=TASK, init_state_index=i)
-        bagio.write_episode(bags / TASK / f"demo_{i:03d}", ep)
+        write_episode(bags / TASK / f"demo_{i:03d}", ep)
     policy = RoboSSMPolicy(RoboSSMConfig.from_name("tiny", encoder={**RoboSSMConfig.PRESETS["tiny"]["encoder"],
                                                                     "image_size": 64}))
     policy.set_normalization({"proprio": {"mean": np.zeros(9), "std": np.ones(9)},
@@ -114,7 +114,7 @@ def test_cli_too_few_prompt_bags_is_a_clear_error(tmp_path, capsys):
     rc = main(["eval", "--checkpoint", f"m={ckpt}", "--bags", str(tmp_path / "bags"), "--tasks", TASK,
                "--prompt-demos", "2", "--seeds", "0", "--episodes", "1", "--out", str(tmp_path / "out")])
     assert rc == 1 and "no rosbag2 bags found" in capsys.readouterr().err
-    bagio.write_episode(tmp_path / "bags" / "other", synthetic_episode(steps=5, image_size=32, seed=1))
+    write_episode(tmp_path / "bags" / "other", synthetic_episode(steps=5, image_size=32, seed=1))
     rc = main(["eval", "--checkpoint", f"m={ckpt}", "--bags", str(tmp_path / "bags"), "--tasks", TASK,
                "--prompt-demos", "2", "--seeds", "0", "--episodes", "1", "--out", str(tmp_path / "out")])
     assert rc == 1

@@ -3,7 +3,7 @@ import csv
 
 import pytest
 
-from robossm_ros.data import bagio
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.episode import EpisodeInfo
 from robossm_ros.eval.offline import draw, offline_sweep
@@ -19,7 +19,7 @@ def pool(tmp_path):
         for i in range(4):
             ep = synthetic_episode(steps=6 + i, image_size=32, seed=10 * t + i)
             ep.info = EpisodeInfo(suite="libero_object", task=task, init_state_index=1000 + i)
-            bagio.write_episode(root / task / f"demo_{i:03d}", ep)
+            write_episode(root / task / f"demo_{i:03d}", ep)
     return root
 
 

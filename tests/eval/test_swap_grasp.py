@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from robossm_ros.data import bagio
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.episode import EpisodeInfo
 from robossm_ros.eval import grasp
@@ -29,7 +29,7 @@ def _write_bags(root, inits=INITS, steps=3, size=16):
         for i in idx:
             ep = synthetic_episode(steps=steps + i % 2, image_size=size, seed=100 * k + i, noise=0)
             ep.info = EpisodeInfo(suite="libero_object_ambiguous", task=task, init_state_index=i)
-            bagio.write_episode(root / task / f"demo_{i:03d}", ep)
+            write_episode(root / task / f"demo_{i:03d}", ep)
     return root
 
 

@@ -84,7 +84,7 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def prompt_bags(tmp_path_factory) -> tuple[Path, Path]:
     """Two real demo bags (synthetic content) at the tiny model's image size."""
-    from robossm_ros.data.bagio import write_episode
+    from robossm_ros.data.bag_write import write_episode
     from robossm_ros.data.cli import synthetic_episode
 
     root = tmp_path_factory.mktemp("bags")

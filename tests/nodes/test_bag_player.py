@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from robossm_ros.data.bagio import write_episode
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.contract import REQUIRED_ROLES, TopicMap, load_contract
 from robossm_ros.nodes.launcher import DomainLease, resolve_executable, ros_environment

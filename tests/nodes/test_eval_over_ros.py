@@ -52,7 +52,7 @@ def test_a_refused_configure_is_reported_with_its_reason(ros_install, tiny_check
     """policy_node runs managed under eval --over-ros: a prompt bag of another image size (the "mismatched
     cameras" case) fails its configure transition, and the evaluation stops leading with the reason the
     node logged, not a traceback or a timeout."""
-    from robossm_ros.data.bagio import write_episode
+    from robossm_ros.data.bag_write import write_episode
     from robossm_ros.data.cli import synthetic_episode
 
     bag = write_episode(tmp_path / "bag48", synthetic_episode(steps=5, image_size=48, seed=3))

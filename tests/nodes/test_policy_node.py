@@ -29,7 +29,7 @@ def test_policy_node_end_to_end(ros_install, tiny_checkpoint, prompt_bags, tmp_p
     from sensor_msgs.msg import Image, JointState
     from std_srvs.srv import Trigger
 
-    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.data.contract import load_contract
     from robossm_ros.nodes import convert
 
@@ -171,7 +171,7 @@ def test_policy_node_lockstep_with_icrt(ros_install, prompt_bags, tmp_path):
     from sensor_msgs.msg import Image, JointState
     from std_srvs.srv import Trigger
 
-    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.nodes import convert
 
     from .conftest import make_tiny_checkpoint
@@ -240,7 +240,7 @@ def test_policy_node_serves_an_mtl_language_checkpoint(ros_install, prompt_bags,
     from sensor_msgs.msg import Image, JointState
     from std_srvs.srv import Trigger
 
-    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.nodes import convert
 
     from .conftest import make_tiny_checkpoint

@@ -39,7 +39,7 @@ N_OBS = 6
 def _assets(root):
     import torch
 
-    from robossm_ros.data.bagio import write_episode
+    from robossm_ros.data.bag_write import write_episode
     from robossm_ros.data.cli import synthetic_episode
     from robossm_ros.models.checkpoint import build_policy, save_policy
     from robossm_ros.models.icrt import _TINY_ENCODER
@@ -70,7 +70,7 @@ def _reference(ckpt, bags, frames):
     """Actions of the checkpoint in this process: prompt prefilled from ``bags``, then ``frames`` stepped."""
     import torch
 
-    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.data.bag_read import read_episode
     from robossm_ros.eval.rollout import clip_action, policy_obs
     from robossm_ros.models.checkpoint import load_policy
 

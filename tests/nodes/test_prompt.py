@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robossm_ros.data.bagio import BagError, read_episode
+from robossm_ros.data.bag_format import BagError
+from robossm_ros.data.bag_read import read_episode
 from robossm_ros.eval.rollout import policy_obs
 from robossm_ros.models.checkpoint import load_policy
 from robossm_ros.nodes.prompt import PromptManager
@@ -120,7 +121,7 @@ def test_a_multi_parameter_change_is_atomic(prompt_bags, tmp_path):
 def test_a_prompt_bag_with_a_huge_joint_is_refused_naming_it(prompt_bags, tmp_path):
     """A finite 1e38 joint in a prompt bag overflowed float32 after normalisation and poisoned the prompt
     state for good; now the bag is refused, named, and the prompt stays usable."""
-    from robossm_ros.data.bagio import write_episode
+    from robossm_ros.data.bag_write import write_episode
 
     bag_a = str(prompt_bags[0])
     policy = load_policy(make_tiny_checkpoint(tmp_path / "ck"))

@@ -136,7 +136,7 @@ def test_sampled_scenes_leave_the_libero_init_states_alone(tmp_path, monkeypatch
 
 @pytest.mark.sim
 def test_generate_one_real_demo_bag(tmp_path):
-    from robossm_ros.data.bagio import read_episode
+    from robossm_ros.data.bag_read import read_episode
 
     cfg = GenerateConfig(suite="libero_object", out=tmp_path, tasks=[TASK], per_task=1,
                          image_size=64)

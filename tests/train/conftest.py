@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from robossm_ros.data import bagio
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 
 
@@ -15,5 +15,5 @@ def demo_bags(tmp_path_factory):
             ep = synthetic_episode(steps=16 + 3 * d, image_size=32, seed=10 * t + d, noise=0)
             ep.info = dataclasses.replace(ep.info, suite="synthetic", task=f"task_{t}",
                                           language=f"do thing {t}", init_state_index=d)
-            bagio.write_episode(root / f"task_{t}" / f"demo_{d:03d}", ep)
+            write_episode(root / f"task_{t}" / f"demo_{d:03d}", ep)
     return root

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from robossm_ros.data import bagio
+from robossm_ros.data.bag_read import read_episode
 from robossm_ros.train.cache import DemoCache, build_cache
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
 
@@ -11,7 +11,7 @@ def test_cache_round_trip_and_reuse(demo_bags, tmp_path):
     assert cache.tasks == ["task_0", "task_1", "task_2"]
     assert len(cache.episodes) == 12
     bag = cache.episodes[5].bag
-    ep = bagio.read_episode(bag)
+    ep = read_episode(bag)
     f = cache.frames(5)
     np.testing.assert_array_equal(f["agentview"], ep.agentview)
     np.testing.assert_array_equal(f["wrist"], ep.wrist)
