@@ -106,7 +106,7 @@ def good_episode():
 @pytest.fixture(scope="module")
 def corpus(tmp_path_factory, good_episode):
     """A directory of bad bags (and one good one), built once."""
-    from tests.data.test_bagio import demo_streams, write_raw_bag
+    from tests.data.bag_helpers import demo_streams, write_raw_bag
 
     root = tmp_path_factory.mktemp("bad_bags")
     good = bag_write.write_episode(root / "good", good_episode)

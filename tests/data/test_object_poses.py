@@ -83,7 +83,7 @@ def test_bag_without_poses_reads_as_none_and_has_no_topic(tmp_path):
 
 
 def _raw_bag(tmp_path: Path, ep: Episode, poses_msgs: list) -> Path:
-    from tests.data.test_bagio import demo_streams, write_raw_bag
+    from tests.data.bag_helpers import demo_streams, write_raw_bag
 
     streams = demo_streams(ep, with_info=True)  # demo_info -> exact pairing
     streams["/object_poses"] = (OBJECT_POSES_TYPE, poses_msgs)
