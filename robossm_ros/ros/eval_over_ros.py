@@ -28,7 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from robossm_ros.data.bagio import find_bags, read_episode, summarize_bag
+from robossm_ros.data.bag_discovery import find_bags
+from robossm_ros.data.bag_read import read_episode
+from robossm_ros.data.bag_summary import summarize_bag
 from robossm_ros.eval.cli import Way
 from robossm_ros.eval.rollout import clip_action, run_episode
 from robossm_ros.eval.runner import language_of
