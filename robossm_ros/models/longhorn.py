@@ -41,7 +41,6 @@ process without a cache) and caches them on disk: call :func:`warm_up_fused` at 
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -49,6 +48,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
+from robossm_ros.models.compiled import CompiledOrEager
 from robossm_ros.models.longhorn_fused import fused_available, fused_scan, unavailable_reason
 from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused  # noqa: F401 - re-exported
 
@@ -156,14 +156,10 @@ def gated_scan_block(s: torch.Tensor, x: torch.Tensor, k: torch.Tensor, q: torch
     return (y + D * x) * F.silu(z), s
 
 
-_COMPILED: dict[str, object] = {}
-
-
-def _compiled(fn):
-    """torch.compile'd ``fn`` (fixed shapes: every block has the same length), built on first use."""
-    if fn.__name__ not in _COMPILED:
-        _COMPILED[fn.__name__] = torch.compile(fn, dynamic=False, fullgraph=True)
-    return _COMPILED[fn.__name__]
+# The blockwise paths' compiled blocks (``ScanOptions.compile``): fixed shapes, as every block has the same
+# length. These functions hold no weights, so one compiled copy each serves every stack in the process.
+_compiled_scan_block = CompiledOrEager(scan_block, "the Longhorn scan", dynamic=False, fullgraph=True)
+_compiled_gated_scan_block = CompiledOrEager(gated_scan_block, "the Longhorn scan", dynamic=False, fullgraph=True)
 
 
 def default_scan() -> str:
@@ -214,32 +210,31 @@ def _fused_applies(opts: ScanOptions, *tensors: torch.Tensor) -> bool:
             and all(t.device.type == "cpu" and t.dtype == dt for t in tensors))
 
 
-def _run_blocks(fn, s0: torch.Tensor, seqs: tuple, consts: tuple,
-                opts: ScanOptions) -> tuple[torch.Tensor, torch.Tensor]:
-    """Apply ``fn(s, *blocks_of_seqs, *consts) -> (y, s)`` block after block along time.
+def _direct(fn, *args):
+    return fn(*args)
+
+
+def _checkpointed(fn, *args):
+    return checkpoint(fn, *args, use_reentrant=False)
+
+
+def _run_blocks(fn, s0: torch.Tensor, seqs: tuple, consts: tuple, opts: ScanOptions,
+                compiled: CompiledOrEager | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Apply ``fn(s, *blocks_of_seqs, *consts) -> (y, s)`` block after block along time; through
+    ``compiled`` (the compiled ``fn``) with ``opts.compile``.
 
     With gradients, each block is checkpointed: the backward keeps the block's input state only and
     recomputes the ``block`` states inside it (a per-step tape reached 17.9 GB at T=4096, batch 4, d 1024).
     """
     T, L = seqs[0].shape[1], opts.block
-    run = fn
-    if opts.compile and fn is not _chunk_logspace and not _COMPILED.get("failed"):
-        run = _compiled(fn)
-        if T % L:  # a zero step (beta = eps = 0, x = 0) leaves the state unchanged: pad to whole blocks
-            seqs = tuple(F.pad(t, (0, 0, 0, (-T) % L)) for t in seqs)
+    use_compiled = opts.compile and compiled is not None and not compiled.failed
+    if use_compiled and T % L:  # pad to whole blocks: a zero step (beta = eps = 0, x = 0) changes nothing
+        seqs = tuple(F.pad(t, (0, 0, 0, (-T) % L)) for t in seqs)
     grad = torch.is_grad_enabled() and any(t.requires_grad for t in (s0, *seqs, *consts))
+    call = _checkpointed if grad else _direct
     s, ys = s0, []
     for blocks in zip(*(t.split(L, 1) for t in seqs)):
-        args = (*blocks, *consts)
-        try:
-            y, s = checkpoint(run, s, *args, use_reentrant=False) if grad else run(s, *args)
-        except Exception as exc:  # noqa: BLE001 - any compiler failure: fall back to the same eager code
-            if run is fn:
-                raise
-            warnings.warn(f"torch.compile of the Longhorn scan failed ({exc!r}); running eagerly")
-            _COMPILED["failed"] = True
-            run = fn
-            y, s = checkpoint(run, s, *args, use_reentrant=False) if grad else run(s, *args)
+        y, s = compiled(s, *blocks, *consts, call=call) if use_compiled else call(fn, s, *blocks, *consts)
         ys.append(y)
     return torch.cat(ys, 1)[:, :T], s
 
@@ -261,8 +256,9 @@ def longhorn_scan(x: torch.Tensor, k: torch.Tensor, q: torch.Tensor, eps: torch.
         return y.unsqueeze(1), s
     if _fused_applies(opts, x, k, q, eps, s0):
         return fused_scan(x, k, q, eps, s0, from_beta=False, block=opts.block)
-    fn = _chunk_logspace if opts.scan == "chunked" else scan_block
-    return _run_blocks(fn, s0, (x, k, q, eps), (), opts)
+    if opts.scan == "chunked":
+        return _run_blocks(_chunk_logspace, s0, (x, k, q, eps), (), opts)
+    return _run_blocks(scan_block, s0, (x, k, q, eps), (), opts, _compiled_scan_block)
 
 
 def longhorn_core(x: torch.Tensor, k: torch.Tensor, q: torch.Tensor, beta: torch.Tensor, z: torch.Tensor,
@@ -282,7 +278,7 @@ def longhorn_core(x: torch.Tensor, k: torch.Tensor, q: torch.Tensor, beta: torch
     if _fused_applies(opts, x, k, q, beta, s0):  # eps = beta / (1 + beta k.k) inside the kernel
         y, s = fused_scan(x, k, q, beta, s0, from_beta=True, block=opts.block)
         return (y + D * x) * F.silu(z), s
-    return _run_blocks(gated_scan_block, s0, (x, k, q, beta, z), (D,), opts)
+    return _run_blocks(gated_scan_block, s0, (x, k, q, beta, z), (D,), opts, _compiled_gated_scan_block)
 
 
 # ----------------------------------------------------------------------------- the block
@@ -419,6 +415,9 @@ class LonghornStack(nn.Module):
                                     for _ in range(n_layer))
         self.norm_f = nn.RMSNorm(d_model, eps=1e-5)
         self.scan_options = ScanOptions()
+        # the unbound function, so that a deepcopy of the stack steps with its own weights
+        self.compiled_step = CompiledOrEager(LonghornStack._step_layers, "the Longhorn step", dynamic=False,
+                                             fullgraph=True)
 
     def initial_state(self, batch: int = 1) -> LonghornState:
         conv, ssm = zip(*(m.initial_state(batch) for m in self.mixers))
@@ -470,22 +469,12 @@ class LonghornStack(nn.Module):
     def _step(self, h: torch.Tensor, state: LonghornState, gamma: float,
               return_state: bool) -> tuple[torch.Tensor, LonghornState | None]:
         """:meth:`forward` for T == 1 at inference: eager, or torch.compile'd with ``compile_step``."""
-        # The unbound function is compiled (once per process, guarded per module): a compiled bound method
-        # stored on the module would follow it into copy.deepcopy and keep running the original's weights.
-        eager = LonghornStack._step_layers
-        run = eager
+        run = LonghornStack._step_layers
         conv, ssm = state.conv, state.ssm
-        if self.scan_options.compile_step and not _COMPILED.get("step_failed"):
-            run = _compiled(eager)
+        if self.scan_options.compile_step and not self.compiled_step.failed:
+            run = self.compiled_step
             # The compiled graph is specialised to standard strides (a prefill state can be a slice of a
             # longer tensor): copy any state laid out otherwise, so it never recompiles (seconds).
             conv, ssm = [_standard_strides(t) for t in conv], [_standard_strides(t) for t in ssm]
-        try:
-            out, conv, ssm = run(self, h[:, 0], conv, ssm, gamma)
-        except Exception as exc:  # noqa: BLE001 - any compiler failure: fall back to the same eager code
-            if run is eager:
-                raise
-            warnings.warn(f"torch.compile of the Longhorn step failed ({exc!r}); running eagerly")
-            _COMPILED["step_failed"] = True
-            out, conv, ssm = eager(self, h[:, 0], conv, ssm, gamma)
+        out, conv, ssm = run(self, h[:, 0], conv, ssm, gamma)
         return out[:, None], (LonghornState(conv, ssm, state.steps + 1) if return_state else None)

@@ -16,8 +16,6 @@ independent copy; for the Transformer the KV cache is shared copy-on-write, so k
 from __future__ import annotations
 
 import time
-import warnings
-
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
@@ -27,6 +25,7 @@ import torch
 from torch import nn
 
 from robossm_ros.data.episode import ACTION_DIM, CAMERAS, PROPRIO_DIM, Episode, EpisodeInfo
+from robossm_ros.models.compiled import CompiledOrEager
 from robossm_ros.models.encoders import FEATURE_SUFFIX, EncoderConfig, ObservationEncoder
 from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused
 
@@ -231,6 +230,8 @@ class SequencePolicy(nn.Module):
                                   nn.Linear(config.d_model, ACTION_DIM))
         self.normalizer = Normalizer()
         self.compile_step = False  # torch.compile the encoder of a control step (see set_runtime)
+        # the unbound function, so that a deepcopy of the policy encodes with its own weights
+        self.compiled_embed = CompiledOrEager(_embed_step, "the observation encoder", dynamic=False)
 
     def build_backbone(self, config) -> nn.Module:  # pragma: no cover - every subclass defines it
         raise TypeError(f"{type(self).__name__} must define build_backbone(config): SequencePolicy is the "
@@ -544,18 +545,9 @@ class SequencePolicy(nn.Module):
 
     def _step_embed(self, av, wr, pr, language) -> torch.Tensor:
         """The control step's observation embedding: eager, or torch.compile'd with ``compile_step``."""
-        if not self.compile_step or _COMPILED.get("embed_failed"):
+        if not self.compile_step:
             return self._embed(av, wr, pr, language)
-        # the unbound function is compiled once per process (guarded per policy), so a deepcopy of the
-        # policy never runs the original's weights
-        if "embed" not in _COMPILED:
-            _COMPILED["embed"] = torch.compile(_embed_step, dynamic=False)
-        try:
-            return _COMPILED["embed"](self, av, wr, pr, language)
-        except Exception as exc:  # noqa: BLE001 - any compiler failure: the same eager code
-            warnings.warn(f"torch.compile of the observation encoder failed ({exc!r}); running eagerly")
-            _COMPILED["embed_failed"] = True
-            return self._embed(av, wr, pr, language)
+        return self.compiled_embed(self, av, wr, pr, language)
 
     def warm_up_step(self, state: PolicyState | None = None, steps: int = 3) -> float:
         """Run a few control steps on blank observations (nothing is kept), so that a compiled step
@@ -608,9 +600,6 @@ class SequencePolicy(nn.Module):
             self.compile_step = bool(options["compile_step"])
         if hasattr(self.backbone, "set_runtime"):
             self.backbone.set_runtime(**options)
-
-
-_COMPILED: dict[str, object] = {}
 
 
 def _embed_step(policy: SequencePolicy, av, wr, pr, language) -> torch.Tensor:

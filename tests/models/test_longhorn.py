@@ -1,11 +1,14 @@
 """Longhorn recurrence and block: one update, many paths, all equal (float64 unless stated)."""
 import math
+import os
 import warnings
+from copy import deepcopy
 
 import pytest
 import torch
 
 from robossm_ros.models import longhorn as lh
+from robossm_ros.models.compiled import CompiledOrEager
 from robossm_ros.models.longhorn import LonghornStack, ScanOptions, longhorn_eps, longhorn_scan
 
 
@@ -211,8 +214,8 @@ def test_gamma_one_is_identity_and_smaller_gamma_changes_output():
 def test_compile_failure_falls_back_to_eager(monkeypatch):
     def broken(*args):
         raise RuntimeError("no compiler")
-    monkeypatch.setattr(lh, "_compiled", lambda fn: broken)
-    monkeypatch.setattr(lh, "_COMPILED", {})
+    monkeypatch.setattr(torch, "compile", lambda fn, **options: broken)
+    monkeypatch.setattr(lh, "_compiled_scan_block", CompiledOrEager(lh.scan_block, "the Longhorn scan"))
     x, k, q, eps, s0 = scan_inputs(T=20)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
@@ -220,7 +223,7 @@ def test_compile_failure_falls_back_to_eager(monkeypatch):
     assert any("running eagerly" in str(m.message) for m in w)
     y_ref, s_ref = reference_scan(x, k, q, eps, s0)
     torch.testing.assert_close(y, y_ref, rtol=1e-9, atol=1e-9)
-    assert lh._COMPILED.get("failed")
+    assert lh._compiled_scan_block.failed
 
 
 def test_scan_runs_in_float32_under_bf16_autocast():
@@ -238,7 +241,7 @@ def test_scan_options_validation():
         ScanOptions("blockwise", 0)
 
 
-@pytest.mark.skipif(not __import__("os").environ.get("ROBOSSM_TEST_COMPILE"),
+@pytest.mark.skipif(not os.environ.get("ROBOSSM_TEST_COMPILE"),
                     reason="opt-in (ROBOSSM_TEST_COMPILE=1): torch.compile takes 5-40 s")
 def test_compiled_path_equals_eager_float64():
     stack = tiny_stack(3)
@@ -248,7 +251,7 @@ def test_compiled_path_equals_eager_float64():
     stack.set_runtime(compile=True, block=16)
     out, st = stack(h)
     g = torch.autograd.grad(out.sum(), h)[0]
-    assert not lh._COMPILED.get("failed")
+    assert not lh._compiled_gated_scan_block.failed
     torch.testing.assert_close(out, ref, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(g, g_ref, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(st.ssm[1], st_ref.ssm[1], rtol=1e-9, atol=1e-9)
@@ -262,7 +265,7 @@ def test_time_major_conv_equals_conv1d():
     torch.testing.assert_close(lh.causal_depthwise_conv(x_pad, conv.weight, conv.bias), ref, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.skipif(not __import__("os").environ.get("ROBOSSM_TEST_COMPILE"),
+@pytest.mark.skipif(not os.environ.get("ROBOSSM_TEST_COMPILE"),
                     reason="opt-in (ROBOSSM_TEST_COMPILE=1): torch.compile takes 5-40 s")
 def test_compiled_step_equals_whole_sequence_float64():
     stack = tiny_stack(4)
@@ -281,8 +284,8 @@ def test_compiled_step_equals_whole_sequence_float64():
             if t == 4:  # states from prefill and from steps must hit the same compiled graph: no recompiles
                 graphs = dict(torch._dynamo.utils.counters["stats"])
         assert dict(torch._dynamo.utils.counters["stats"]) == graphs
-    assert not lh._COMPILED.get("step_failed") and "_step_layers" in lh._COMPILED
-    copy = __import__("copy").deepcopy(stack)  # a copy with other weights steps with its own weights
+    assert not stack.compiled_step.failed and stack.compiled_step.compiled is not None
+    copy = deepcopy(stack)  # a copy with other weights steps with its own weights
     with torch.no_grad():
         copy.norm_f.weight.mul_(2.0)
         out2, _ = copy(h[:, 11:12], st_prev)
@@ -294,8 +297,7 @@ def test_compiled_step_equals_whole_sequence_float64():
 def test_compiled_step_failure_falls_back_to_eager(monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("no compiler")
-    monkeypatch.setattr(lh, "_compiled", lambda fn: broken)
-    monkeypatch.setattr(lh, "_COMPILED", {})
+    monkeypatch.setattr(torch, "compile", lambda fn, **options: broken)
     stack = tiny_stack(5)
     h = torch.randn(1, 6, 8, dtype=torch.float64)
     full, _ = stack(h)
@@ -304,5 +306,5 @@ def test_compiled_step_failure_falls_back_to_eager(monkeypatch):
         warnings.simplefilter("always")
         _, st = stack(h[:, :5])
         out, _ = stack(h[:, 5:], st)
-    assert any("running eagerly" in str(m.message) for m in w) and lh._COMPILED.get("step_failed")
+    assert any("running eagerly" in str(m.message) for m in w) and stack.compiled_step.failed
     torch.testing.assert_close(out, full[:, 5:], rtol=1e-9, atol=1e-9)

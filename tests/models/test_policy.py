@@ -1,5 +1,7 @@
 """The shared policy API (RoboSSM and ICRT): prefill/step vs one forward, state semantics, normalisation,
 loss masking, MTL/language variants, and clear errors on bad input."""
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -307,8 +309,6 @@ def test_bad_prompts_and_observations_raise(kind):
 def test_compiled_step_encoder_falls_back_to_eager(kind, monkeypatch):
     """compile_step routes the step's encoder through torch.compile; if compiling fails the step warns
     once and runs the same eager code (same actions)."""
-    import robossm_ros.models.policy as P
-
     calls = []
 
     def broken(fn, **kw):
@@ -317,10 +317,7 @@ def test_compiled_step_encoder_falls_back_to_eager(kind, monkeypatch):
             raise RuntimeError("no compiler here")
         return run
 
-    import robossm_ros.models.longhorn as LH
-
-    monkeypatch.setattr(P, "_COMPILED", {})
-    monkeypatch.setattr(LH, "_COMPILED", {})  # RoboSSM's Longhorn step compiles (and falls back) too
+    # RoboSSM's Longhorn step compiles (and falls back) too; each remembers its failure on its own policy
     monkeypatch.setattr(torch, "compile", broken)
     p, ep = make(kind), episode(6, seed=3)
     p.set_normalization(stats())
@@ -333,7 +330,7 @@ def test_compiled_step_encoder_falls_back_to_eager(kind, monkeypatch):
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
 
 
-@pytest.mark.skipif(not __import__("os").environ.get("ROBOSSM_TEST_COMPILE"),
+@pytest.mark.skipif(not os.environ.get("ROBOSSM_TEST_COMPILE"),
                     reason="opt-in (ROBOSSM_TEST_COMPILE=1): torch.compile takes 5-40 s")
 @pytest.mark.parametrize("kind", KINDS)
 def test_compiled_step_equals_eager(kind):
