@@ -19,14 +19,12 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from robossm_ros import __version__
-from robossm_ros.models.icrt import ICRTConfig, ICRTPolicy
 from robossm_ros.models.policy import SequencePolicy
-from robossm_ros.models.robossm import RoboSSMConfig, RoboSSMPolicy
+from robossm_ros.models.registry import POLICY_CLASSES, build_policy
 
 FORMAT_VERSION = 1
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
-MODEL_TYPES = {"robossm": (RoboSSMConfig, RoboSSMPolicy), "icrt": (ICRTConfig, ICRTPolicy)}
 _DTYPES = {"float32": torch.float32, "float64": torch.float64, "bfloat16": torch.bfloat16,
            "float16": torch.float16}
 # Normalisation statistics are kept in config.json (human-readable), not among the weights.
@@ -35,13 +33,6 @@ _NORMALIZER_PREFIX = "normalizer."
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be loaded; the message names the file and the key."""
-
-
-def build_policy(model_type: str, config) -> SequencePolicy:
-    """A fresh policy of ``model_type`` ('robossm' or 'icrt') from its config dataclass."""
-    if model_type not in MODEL_TYPES:
-        raise ValueError(f"unknown model type {model_type!r}; choose from {sorted(MODEL_TYPES)}")
-    return MODEL_TYPES[model_type][1](config)
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -125,9 +116,9 @@ def read_checkpoint_info(path) -> dict:
     if meta["format_version"] != FORMAT_VERSION:
         raise CheckpointError(f"{cfg_path}: key 'format_version' is {meta['format_version']!r}; this robossm_ros "
                               f"{__version__} reads format {FORMAT_VERSION}")
-    if meta["model_type"] not in MODEL_TYPES:
+    if meta["model_type"] not in POLICY_CLASSES:
         raise CheckpointError(f"{cfg_path}: key 'model_type' is {meta['model_type']!r}, expected one of "
-                              f"{sorted(MODEL_TYPES)}")
+                              f"{sorted(POLICY_CLASSES)}")
     if meta["dtype"] not in _DTYPES:
         raise CheckpointError(f"{cfg_path}: key 'dtype' is {meta['dtype']!r}, expected one of {sorted(_DTYPES)}")
     if meta["package_version"] != __version__:
@@ -147,7 +138,7 @@ def load_policy(path, device: str | torch.device = "cpu") -> SequencePolicy:
     root = resolve_checkpoint(path)
     meta = read_checkpoint_info(root)
     cfg_path, w_path = root / CONFIG_FILE, root / WEIGHTS_FILE
-    config_cls = MODEL_TYPES[meta["model_type"]][0]
+    config_cls = POLICY_CLASSES[meta["model_type"]].config_class
     if not isinstance(meta["config"], dict):
         raise CheckpointError(f"{cfg_path}: key 'config' must be an object")
     try:

@@ -215,6 +215,7 @@ class ICRTPolicy(SequencePolicy):
     """The ICRT baseline (or MTL-TF); see :class:`~robossm_ros.models.policy.SequencePolicy` for the API."""
 
     model_type = "icrt"
+    mtl_name = "mtl-tf"
     config_class = ICRTConfig
 
     def build_backbone(self, config: ICRTConfig) -> TransformerStack:

@@ -214,9 +214,11 @@ def _check_gamma(gamma: float) -> float:
 
 class SequencePolicy(nn.Module):
     """Encoder -> causal backbone -> action head, with normalisation and the shared API. Subclasses set
-    ``model_type`` and implement ``build_backbone(config) -> nn.Module``."""
+    ``model_type`` (the architecture's name), ``mtl_name`` (the name of its multi-task baseline) and
+    ``config_class``, and implement ``build_backbone(config) -> nn.Module``."""
 
     model_type = ""
+    mtl_name = ""
     config_class = PolicyConfig
 
     def __init__(self, config: PolicyConfig):
@@ -240,10 +242,9 @@ class SequencePolicy(nn.Module):
     @property
     def name(self) -> str:
         """Display name: e.g. 'robossm', 'robossm-lang', 'mtl-ssm', 'icrt', 'mtl-tf'."""
-        base = {"robossm": ("robossm", "mtl-ssm"), "icrt": ("icrt", "mtl-tf")}[self.model_type]
         if not self.config.use_prompts:
-            return base[1]
-        return base[0] + ("-lang" if self.config.use_language else "")
+            return self.mtl_name
+        return self.model_type + ("-lang" if self.config.use_language else "")
 
     # ------------------------------------------------------------------ normalisation
 

@@ -47,6 +47,7 @@ class RoboSSMPolicy(SequencePolicy):
     """The RoboSSM policy (or MTL-SSM); see :class:`~robossm_ros.models.policy.SequencePolicy` for the API."""
 
     model_type = "robossm"
+    mtl_name = "mtl-ssm"
     config_class = RoboSSMConfig
 
     def build_backbone(self, config: RoboSSMConfig) -> LonghornStack:

@@ -6,12 +6,13 @@ import json
 import sys
 from dataclasses import MISSING, fields
 
-from robossm_ros.train.config import MODEL_TYPES, TrainConfig
+from robossm_ros.models.registry import MODEL_NAMES
+from robossm_ros.train.config import TrainConfig
 
 _HELP = {
     "bags": "demo bag directories (searched recursively)",
     "out": "run directory; an existing run there is resumed",
-    "model": f"one of {', '.join(MODEL_TYPES)}",
+    "model": f"one of {', '.join(MODEL_NAMES)}",
     "size": "model size preset: cpu (default) or paper",
     "tasks": "training tasks (default: the suite's train split, or every task in the bags)",
     "grad_clip": "clip the global gradient norm to this before each step (0 = off)",

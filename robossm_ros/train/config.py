@@ -3,8 +3,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-MODEL_TYPES = ("robossm", "icrt", "mtl_ssm", "mtl_tf")
+from robossm_ros.models.registry import MODEL_NAMES, MTL_MODEL_TYPES
+
 ENCODER_MODES = ("end_to_end", "frozen")
+EARLIER_MODEL_NAMES = {"mtl_ssm": "mtl-ssm", "mtl_tf": "mtl-tf"}
+"""``model`` values of earlier versions (scripts, saved run configs), still accepted: earlier name -> name."""
 
 
 @dataclass
@@ -14,7 +17,8 @@ class TrainConfig:
     Attributes:
         bags: demo bag directories (searched recursively for rosbag2 bags).
         out: run directory (checkpoints, log.csv, config.json); a run there is resumed.
-        model: robossm | icrt | mtl_ssm | mtl_tf (MTL: no prompt, language-conditioned).
+        model: robossm | icrt | mtl-ssm | mtl-tf (MTL: no prompt, language-conditioned; see
+            robossm_ros.models.registry). The earlier spellings mtl_ssm, mtl_tf are read as mtl-ssm, mtl-tf.
         size: model size preset: "cpu" (trains in hours on 2 cores) or "paper" (4 x 512).
         tasks: training tasks; empty = every task found in the bags.
         image_size: camera image side in pixels; bags must match.
@@ -68,9 +72,10 @@ class TrainConfig:
     feature_copies: int = 4
 
     def __post_init__(self):
-        if self.model not in MODEL_TYPES:
-            raise ValueError(f"model={self.model!r}: expected one of {MODEL_TYPES}")
-        if self.model.startswith("mtl"):
+        self.model = EARLIER_MODEL_NAMES.get(self.model, self.model)
+        if self.model not in MODEL_NAMES:
+            raise ValueError(f"model={self.model!r}: expected one of {MODEL_NAMES}")
+        if self.model in MTL_MODEL_TYPES:
             self.language, self.prompt_demos = True, 0
         elif self.prompt_demos < 1:
             raise ValueError(f"prompt_demos={self.prompt_demos}: an ICIL model needs at least 1 prompt demo")
@@ -89,3 +94,15 @@ class TrainConfig:
             raise ValueError(f"threads={self.threads}: expected >= 0 (0 = every core)")
         if self.grad_clip < 0:
             raise ValueError(f"grad_clip={self.grad_clip}: expected >= 0 (0 = off)")
+
+    @property
+    def model_type(self) -> str:
+        """The architecture of ``model`` (what its checkpoints record as ``model_type``)."""
+        return MTL_MODEL_TYPES.get(self.model, self.model)
+
+    @property
+    def variant(self) -> str:
+        """The conditioning of ``model``: a key of robossm_ros.models.policy.VARIANTS."""
+        if self.model in MTL_MODEL_TYPES:
+            return "mtl"
+        return "icil-lang" if self.language else "icil"

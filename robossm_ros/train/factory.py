@@ -1,28 +1,14 @@
-"""Build the policy a TrainConfig names, and the language embeddings it needs."""
+"""The policy a TrainConfig names, freshly initialised."""
 from __future__ import annotations
 
-import numpy as np
-
-from robossm_ros.models.checkpoint import build_policy as _build
-from robossm_ros.models.icrt import ICRTConfig
-from robossm_ros.models.robossm import RoboSSMConfig
+from robossm_ros.models.policy import SequencePolicy
+from robossm_ros.models.registry import build_policy, policy_class
 from robossm_ros.train.config import TrainConfig
 
-# TrainConfig.model -> (checkpoint model type, its config class, prompted?)
-_MODELS = {"robossm": ("robossm", RoboSSMConfig, True), "icrt": ("icrt", ICRTConfig, True),
-           "mtl_ssm": ("robossm", RoboSSMConfig, False), "mtl_tf": ("icrt", ICRTConfig, False)}
 
-
-def build_policy(cfg: TrainConfig):
-    """A freshly initialised policy for ``cfg`` (size preset, variant, image size)."""
-    model_type, config_cls, prompted = _MODELS[cfg.model]
-    variant = ("icil-lang" if cfg.language else "icil") if prompted else "mtl"
-    base = config_cls.from_name(cfg.size, variant)
+def untrained_policy(cfg: TrainConfig) -> SequencePolicy:
+    """A freshly initialised policy for ``cfg`` (architecture, size preset, variant, image size)."""
+    config_cls = policy_class(cfg.model_type).config_class
+    base = config_cls.from_name(cfg.size, cfg.variant)
     base.encoder.image_size = cfg.image_size
-    return _build(model_type, config_cls.from_dict(base.to_dict(), source=f"size preset {cfg.size!r}"))
-
-
-def language_embeddings(task_to_sentence: dict[str, str]) -> dict[str, np.ndarray]:
-    from robossm_ros.models.language import embed_tasks
-
-    return embed_tasks(task_to_sentence)
+    return build_policy(cfg.model_type, config_cls.from_dict(base.to_dict(), source=f"size preset {cfg.size!r}"))

@@ -24,10 +24,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from robossm_ros.models.language import embed_tasks
 from robossm_ros.models.policy import normalization_from_arrays
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
+from robossm_ros.train.factory import untrained_policy
 from robossm_ros.train.state import load_train_state, save_train_state
 
 
@@ -107,8 +109,6 @@ class Trainer:
     """One training run. ``Trainer(cfg).run()`` trains (or resumes) and returns the final metrics."""
 
     def __init__(self, cfg: TrainConfig, policy_factory=None, language_fn=None, quiet: bool = False):
-        from robossm_ros.train import factory
-
         self.cfg, self.quiet = cfg, quiet
         self.rank, self.world = _dist()
         if cfg.batch_size % self.world:
@@ -128,13 +128,13 @@ class Trainer:
         self.stats = normalization_stats(self.cache, self.train_eps)
         language = None
         if cfg.language:
-            language_fn = language_fn or factory.language_embeddings
+            language_fn = language_fn or embed_tasks
             language = language_fn({self.cache.episodes[i].task: self.cache.episodes[i].language
                                     for i in self.train_eps + self.val_eps})
         aug = Augment() if cfg.augment else None
         torch.manual_seed(cfg.seed)
         self.device = torch.device(cfg.device)
-        make = policy_factory or factory.build_policy
+        make = policy_factory or untrained_policy
         self.policy = make(cfg).to(self.device)
         self.policy.set_normalization(self.stats)
         self.features = None

@@ -33,7 +33,8 @@ SIZE = 32
 def _checkpoint(path: Path, variant: str = "icil") -> Path:
     import torch
 
-    from robossm_ros.models.checkpoint import build_policy, save_policy
+    from robossm_ros.models.checkpoint import save_policy
+    from robossm_ros.models.registry import build_policy
     from robossm_ros.models.robossm import RoboSSMConfig
 
     torch.manual_seed(0)

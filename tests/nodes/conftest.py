@@ -67,7 +67,8 @@ def make_tiny_checkpoint(path: Path, model_type: str = "robossm", seed: int = 0,
     """A real, randomly initialised tiny policy saved as a checkpoint (safetensors + JSON)."""
     import torch
 
-    from robossm_ros.models.checkpoint import build_policy, save_policy
+    from robossm_ros.models.checkpoint import save_policy
+    from robossm_ros.models.registry import build_policy
     from robossm_ros.models.icrt import ICRTConfig
     from robossm_ros.models.robossm import RoboSSMConfig
 

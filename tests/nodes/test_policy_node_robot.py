@@ -41,7 +41,8 @@ def _assets(root):
 
     from robossm_ros.data.bagio import write_episode
     from robossm_ros.data.cli import synthetic_episode
-    from robossm_ros.models.checkpoint import build_policy, save_policy
+    from robossm_ros.models.checkpoint import save_policy
+    from robossm_ros.models.registry import build_policy
     from robossm_ros.models.icrt import _TINY_ENCODER
     from robossm_ros.models.robossm import RoboSSMConfig
 

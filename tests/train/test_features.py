@@ -7,7 +7,7 @@ from robossm_ros.models.checkpoint import load_policy, save_policy
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
-from robossm_ros.train.factory import build_policy
+from robossm_ros.train.factory import untrained_policy
 from robossm_ros.train.features import build_feature_cache, feature_key
 from robossm_ros.train.trainer import Trainer
 
@@ -26,7 +26,7 @@ def cache(demo_bags, tmp_path):
 
 def _policy(seed=0):
     torch.manual_seed(seed)
-    p = build_policy(TrainConfig(size="tiny", image_size=32))
+    p = untrained_policy(TrainConfig(size="tiny", image_size=32))
     p.set_normalization({"proprio": {"mean": [0.0] * 9, "std": [1.0] * 9},
                          "actions": {"mean": [0.0] * 7, "std": [1.0] * 7}})
     return p
@@ -86,7 +86,7 @@ def test_frozen_training_keeps_the_source_cameras_and_resumes(demo_bags, tmp_pat
 
 
 def test_frozen_from_an_incompatible_checkpoint_is_a_clear_error(demo_bags, tmp_path):
-    other = build_policy(TrainConfig(size="tiny", image_size=64))
+    other = untrained_policy(TrainConfig(size="tiny", image_size=64))
     save_policy(other, tmp_path / "other")
     with pytest.raises(ValueError, match="other: its camera CNNs do not fit"):
         Trainer(_cfg(demo_bags, tmp_path / "x", encoder="frozen", encoder_from=str(tmp_path / "other")),
