@@ -28,6 +28,7 @@ from robossm_ros.data.episode import ACTION_DIM, CAMERAS, PROPRIO_DIM, Episode, 
 from robossm_ros.models.compiled import CompiledOrEager
 from robossm_ros.models.encoders import FEATURE_SUFFIX, EncoderConfig, ObservationEncoder
 from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused
+from robossm_ros.models.normalization import Normalizer
 
 LOSSES = ("l1", "mse")
 VARIANTS = {
@@ -35,9 +36,6 @@ VARIANTS = {
     "icil-lang": dict(use_prompts=True, use_language=True),  # "w/ lang"
     "mtl": dict(use_prompts=False, use_language=True),  # MTL-SSM / MTL-TF: no prompts, language only
 }
-STD_FLOOR = 1e-2
-"""Smallest std used for normalisation: a dimension constant in the data (e.g. an action axis an expert never
-uses) maps to 0 instead of blowing up."""
 PREFILL_ENCODE_CHUNK = 512
 """Frames encoded at once during prefill: bounds the CNN's activation memory (~35 MB per chunk at 64 px)."""
 
@@ -129,74 +127,6 @@ class PolicyState:
         return PolicyState(self.backbone.clone(), self.language, self.prompt_demos, self.prompt_steps)
 
 
-class Normalizer(nn.Module):
-    """Proprio and action mean/std as buffers, so they travel with the weights; raw values in and out."""
-
-    def __init__(self):
-        super().__init__()
-        for name, dim in (("proprio", PROPRIO_DIM), ("actions", ACTION_DIM)):
-            self.register_buffer(f"{name}_mean", torch.zeros(dim))
-            self.register_buffer(f"{name}_std", torch.ones(dim))
-        self.is_set = False
-
-    def set(self, stats: Mapping) -> None:
-        """Args: stats {"proprio": {"mean": (9,), "std": (9,)}, "actions": {"mean": (7,), "std": (7,)}}.
-        Raises: ValueError naming the entry that is missing, mis-shaped, non-finite or has std <= 0."""
-        for name, dim in (("proprio", PROPRIO_DIM), ("actions", ACTION_DIM)):
-            if not isinstance(stats, Mapping) or not isinstance(stats.get(name), Mapping):
-                raise ValueError(f"normalization stats: missing entry {name!r} (a dict with 'mean' and 'std')")
-            for key in ("mean", "std"):
-                if key not in stats[name]:
-                    raise ValueError(f"normalization stats: missing {name}.{key}")
-                v = np.asarray(stats[name][key], dtype=np.float64)
-                if v.shape != (dim,) or not np.all(np.isfinite(v)):
-                    raise ValueError(f"normalization stats: {name}.{key} must be {dim} finite numbers, "
-                                     f"got shape {v.shape}")
-                if key == "std" and np.any(v <= 0):
-                    raise ValueError(f"normalization stats: {name}.std must be > 0, got {v.tolist()}")
-                buf = getattr(self, f"{name}_{key}")
-                buf.copy_(torch.as_tensor(v, dtype=buf.dtype))
-        self.is_set = True
-
-    def stats(self) -> dict:
-        return {name: {key: getattr(self, f"{name}_{key}").double().tolist() for key in ("mean", "std")}
-                for name in ("proprio", "actions")}
-
-    def proprio(self, p: torch.Tensor) -> torch.Tensor:
-        return (p.to(self.proprio_mean.dtype) - self.proprio_mean) / self.proprio_std
-
-    def actions(self, a: torch.Tensor) -> torch.Tensor:
-        return (a.to(self.actions_mean.dtype) - self.actions_mean) / self.actions_std
-
-    def unnormalize_actions(self, a: torch.Tensor) -> torch.Tensor:
-        return a * self.actions_std + self.actions_mean
-
-
-def normalization_from_arrays(proprio: Sequence[np.ndarray], actions: Sequence[np.ndarray]) -> dict:
-    """Mean/std over every row of the given (T, 9) proprio and (T, 7) action arrays, in the format
-    :meth:`SequencePolicy.set_normalization` takes; std floored at STD_FLOOR (a constant axis, e.g. a
-    gripper that never moves, would otherwise divide by zero).
-
-    Raises:
-        ValueError: no arrays, or a non-finite value (naming the stream).
-    """
-    if not len(proprio) or not len(actions):
-        raise ValueError("normalization: no episodes given")
-    out = {}
-    for name, arrs in (("proprio", proprio), ("actions", actions)):
-        a = np.concatenate([np.asarray(x) for x in arrs], axis=0).astype(np.float64)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"normalization: {name} contains NaN or inf")
-        out[name] = {"mean": a.mean(0).tolist(), "std": np.maximum(a.std(0), STD_FLOOR).tolist()}
-    return out
-
-
-def compute_normalization(episodes: Sequence[Episode]) -> dict:
-    """Normalisation statistics over every step of ``episodes`` (use training tasks only); see
-    :func:`normalization_from_arrays`."""
-    return normalization_from_arrays([e.proprio for e in episodes], [e.actions for e in episodes])
-
-
 def dilate(episode: Episode, alpha: int) -> Episode:
     """Time dilation (paper Fig. 6): every frame of ``episode`` repeated ``alpha`` times."""
     if int(alpha) != alpha or alpha < 1:
@@ -249,7 +179,8 @@ class SequencePolicy(nn.Module):
     # ------------------------------------------------------------------ normalisation
 
     def set_normalization(self, stats: Mapping) -> None:
-        """Set proprio/action mean and std (see :func:`compute_normalization`). Raises ValueError if malformed."""
+        """Set proprio/action mean and std (see :mod:`robossm_ros.models.normalization`). Raises ValueError if
+        malformed."""
         self.normalizer.set(stats)
 
     def normalization_stats(self) -> dict:
@@ -607,5 +538,5 @@ def _embed_step(policy: SequencePolicy, av, wr, pr, language) -> torch.Tensor:
     return policy._embed(av, wr, pr, language)
 
 
-__all__ = ["PolicyConfig", "PolicyState", "SequencePolicy", "Normalizer", "compute_normalization", "dilate",
+__all__ = ["PolicyConfig", "PolicyState", "SequencePolicy", "dilate",
            "VARIANTS", "LOSSES"]

@@ -25,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from robossm_ros.models.language import embed_tasks
-from robossm_ros.models.policy import normalization_from_arrays
+from robossm_ros.models.normalization import normalization_from_arrays
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
@@ -57,19 +57,6 @@ def split_episodes(cache, tasks: list[str], val_demos: int) -> tuple[list[int], 
         train += eps[:len(eps) - n_val]
         val += eps[len(eps) - n_val:]
     return train, val
-
-
-def normalization_stats(cache, episodes: list[int]) -> dict:
-    """Mean/std (floored) of proprio and actions over the given (training) episodes only."""
-    try:
-        return normalization_from_arrays([cache.frames(i)["proprio"] for i in episodes],
-                                         [cache.frames(i)["actions"] for i in episodes])
-    except ValueError:  # name the bag that holds the bad value
-        for i in episodes:
-            for key in ("proprio", "actions"):
-                if not np.all(np.isfinite(cache.frames(i)[key])):
-                    raise ValueError(f"{cache.episodes[i].bag}: {key} contains NaN or inf") from None
-        raise
 
 
 def trainable_parameters(policy) -> list:
@@ -125,7 +112,10 @@ class Trainer:
             self.cache = build_cache(cfg.bags, cache_dir, cfg.image_size, quiet=True)
         tasks = cfg.tasks or self.cache.tasks
         self.train_eps, self.val_eps = split_episodes(self.cache, tasks, cfg.val_demos)
-        self.stats = normalization_stats(self.cache, self.train_eps)
+        # from the training episodes only, std floored (a constant axis would divide by zero)
+        self.stats = normalization_from_arrays([self.cache.frames(i)["proprio"] for i in self.train_eps],
+                                               [self.cache.frames(i)["actions"] for i in self.train_eps],
+                                               sources=[self.cache.episodes[i].bag for i in self.train_eps])
         language = None
         if cfg.language:
             language_fn = language_fn or embed_tasks

@@ -1,13 +1,19 @@
+import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
+from robossm_ros.data import bagio
+from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.models.checkpoint import load_policy
+from robossm_ros.models.normalization import STD_FLOOR
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import collate
 from robossm_ros.train.trainer import Trainer
@@ -64,6 +70,27 @@ def test_training_reduces_loss(demo_bags, tmp_path):
     t.run()
     after = _set_loss(t)
     assert after < 0.75 * before, (before, after)
+
+
+def test_a_constant_proprio_and_action_axis_trains(tmp_path):
+    """An axis that never moves in the training demos (a joint held still, an action an expert never uses)
+    has std 0: normalisation floors it instead of dividing by zero, so training runs and stays finite."""
+    for d in range(3):
+        ep = synthetic_episode(steps=16 + 3 * d, image_size=32, seed=d, noise=0)
+        ep.joint_pos[:, 6] = 0.1  # proprio axis 6
+        ep.actions[:, 3] = 0.0  # action axis 3 (a rotation the expert never commands)
+        ep.info = dataclasses.replace(ep.info, suite="synthetic", task="still", language="hold still",
+                                      init_state_index=d)
+        bagio.write_episode(tmp_path / "bags" / "still" / f"demo_{d:03d}", ep)
+    t = Trainer(_cfg(tmp_path / "bags", tmp_path / "run"), quiet=True)
+    assert t.stats["proprio"]["std"][6] == STD_FLOOR and t.stats["actions"]["std"][3] == STD_FLOOR
+    metrics = t.run()
+    assert math.isfinite(metrics["train_loss"]) and math.isfinite(metrics["val_loss"])
+    assert all(torch.isfinite(v).all() for v in _weights(tmp_path / "run" / "last").values())
+    policy = load_policy(tmp_path / "run" / "last")
+    state = policy.prefill([ep])
+    action, _ = policy.step({"agentview": ep.agentview[0], "wrist": ep.wrist[0], "proprio": ep.proprio[0]}, state)
+    assert np.all(np.isfinite(action))
 
 
 def test_bad_config_is_rejected(demo_bags, tmp_path):
