@@ -180,7 +180,7 @@ def load_policy(path, device: str | torch.device = "cpu") -> SequencePolicy:
             policy.set_normalization(meta["normalization"])
         except ValueError as exc:
             raise CheckpointError(f"{cfg_path}: key 'normalization': {exc}") from None
-    return policy.to(device).eval()
+    return policy.to(device)
 
 
 def checkpoint_digest(path) -> str:

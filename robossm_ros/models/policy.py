@@ -370,24 +370,17 @@ class SequencePolicy(nn.Module):
             return state.clone() if state is not None else self.initial_state(language)
         if not prompt:
             raise ValueError("prompt: empty list; give at least one demonstration Episode")
-        was_training = self.training
-        if was_training:  # toggling walks every module (~0.4 ms): only when needed
-            self.eval()
-        try:
-            state = state if state is not None else self.initial_state(language)
-            embs = []
-            for i, ep in enumerate(prompt):
-                if not isinstance(ep, Episode):
-                    raise ValueError(f"prompt[{i}] must be an Episode, got {type(ep).__name__}")
-                av, wr, pr = self._episode_tensors(ep, f"prompt[{i}]")
-                embs.append(self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK))
-            h = torch.cat(embs, dim=1)  # (1, P, d_model)
-            if time_dilation > 1:  # the encoder is per frame: repeating embeddings == repeating frames
-                h = h.repeat_interleave(int(time_dilation), dim=1)
-            _, bb = self.backbone(h, state.backbone, gamma, return_state=True)
-        finally:
-            if was_training:
-                self.train()
+        state = state if state is not None else self.initial_state(language)
+        embs = []
+        for i, ep in enumerate(prompt):
+            if not isinstance(ep, Episode):
+                raise ValueError(f"prompt[{i}] must be an Episode, got {type(ep).__name__}")
+            av, wr, pr = self._episode_tensors(ep, f"prompt[{i}]")
+            embs.append(self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK))
+        h = torch.cat(embs, dim=1)  # (1, P, d_model)
+        if time_dilation > 1:  # the encoder is per frame: repeating embeddings == repeating frames
+            h = h.repeat_interleave(int(time_dilation), dim=1)
+        _, bb = self.backbone(h, state.backbone, gamma, return_state=True)
         return PolicyState(bb, state.language, state.prompt_demos + len(prompt), state.prompt_steps + h.shape[1])
 
     def _obs_tensors(self, obs: Mapping):
@@ -432,16 +425,9 @@ class SequencePolicy(nn.Module):
         if not isinstance(state, PolicyState):
             raise ValueError(f"state must be a PolicyState (from prefill/initial_state), got {type(state).__name__}")
         av, wr, pr = self._obs_tensors(obs)
-        was_training = self.training
-        if was_training:  # toggling walks every module (~0.4 ms): only when needed
-            self.eval()
-        try:
-            h = self._step_embed(av, wr, pr, state.language)  # (1, 1, d_model)
-            feats, bb = self.backbone(h, state.backbone, gamma, return_state=True)
-            action = self.normalizer.unnormalize_actions(self.head(feats)[0, 0])
-        finally:
-            if was_training:
-                self.train()
+        h = self._step_embed(av, wr, pr, state.language)  # (1, 1, d_model)
+        feats, bb = self.backbone(h, state.backbone, gamma, return_state=True)
+        action = self.normalizer.unnormalize_actions(self.head(feats)[0, 0])
         return action.double().cpu().numpy(), PolicyState(bb, state.language, state.prompt_demos, state.prompt_steps)
 
     @torch.no_grad()
@@ -457,17 +443,10 @@ class SequencePolicy(nn.Module):
         gamma = _check_gamma(gamma)
         if not isinstance(state, PolicyState):
             raise ValueError(f"state must be a PolicyState (from prefill/initial_state), got {type(state).__name__}")
-        was_training = self.training
-        if was_training:
-            self.eval()
-        try:
-            av, wr, pr = self._episode_tensors(episode, "episode")
-            h = self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK)
-            feats, _ = self.backbone(h, state.backbone, gamma, return_state=True)
-            pred = self.normalizer.unnormalize_actions(self.head(feats)[0])
-        finally:
-            if was_training:
-                self.train()
+        av, wr, pr = self._episode_tensors(episode, "episode")
+        h = self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK)
+        feats, _ = self.backbone(h, state.backbone, gamma, return_state=True)
+        pred = self.normalizer.unnormalize_actions(self.head(feats)[0])
         return pred.double().cpu().numpy()
 
     def num_parameters(self) -> dict[str, int]:

@@ -249,14 +249,12 @@ class Trainer:
     def validate(self) -> float:
         if self.val_set is None:
             return float("nan")
-        self.policy.eval()
         total, count = 0.0, 0
         for k in range(len(self.val_set)):
             batch = collate([self.val_set[k]])
             loss, _ = self.policy(_to(batch, self.device))
             n = int(batch["mask"].sum())
             total, count = total + float(loss) * n, count + n
-        self.policy.train()
         return total / max(1, count)
 
     def run(self) -> dict:
@@ -267,7 +265,6 @@ class Trainer:
         metrics: dict = {}
         bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {cfg.model}", unit="step",
                    disable=self.quiet or self.rank != 0)
-        self.policy.train()
         while self.epoch < cfg.epochs:
             self.train_set.set_epoch(self.epoch)
             t0, losses = time.perf_counter(), []

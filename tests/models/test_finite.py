@@ -14,7 +14,7 @@ STATS = {"proprio": {"mean": [0.0] * 9, "std": [0.2] * 7 + [0.01, 0.01]},
 def _policy(kind):
     torch.manual_seed(0)
     cls, cfg = {"robossm": (RoboSSMPolicy, RoboSSMConfig), "icrt": (ICRTPolicy, ICRTConfig)}[kind]
-    p = cls(cfg.from_name("tiny")).eval()
+    p = cls(cfg.from_name("tiny"))
     p.set_normalization(STATS)
     return p
 

@@ -68,16 +68,6 @@ def body_points(sim, body_name: str) -> np.ndarray:
     return np.concatenate(pts) if pts else np.zeros((0, 3))
 
 
-def geom_box(sim, geom_name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A box geom's (center (3,), rotation (3, 3), half sizes (3,)) in the world frame."""
-    model, data = sim.model._model, sim.data._data
-    g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, geom_name)
-    if g < 0:
-        raise KeyError(f"no geom named {geom_name!r} in the scene")
-    return (data.geom_xpos[g].copy(), data.geom_xmat[g].reshape(3, 3).copy(),
-            model.geom_size[g].copy())
-
-
 def narrow_axis(points: np.ndarray, step_deg: float = 3.0) -> tuple[float, float, float]:
     """The horizontal direction across which an object is narrowest.
 
