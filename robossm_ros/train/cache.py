@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from robossm_ros.data import bagio
 from robossm_ros.data.episode import ACTION_DIM, PROPRIO_DIM, Episode, EpisodeInfo
 
 CACHE_VERSION = 1
@@ -105,8 +106,6 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
     Raises:
         ValueError / robossm_ros.data.bagio.BagError: a bag is unreadable or has another image size.
     """
-    from robossm_ros.data import bagio
-
     cache_dir = Path(cache_dir)
     bags = [b.resolve() for b in bagio.find_bags(bag_roots)]
     fp = fingerprint(bags, image_size)

@@ -7,7 +7,9 @@ import sys
 from dataclasses import MISSING, fields
 
 from robossm_ros.models.registry import MODEL_NAMES
+from robossm_ros.sim.suites import list_tasks
 from robossm_ros.train.config import TrainConfig
+from robossm_ros.train.trainer import Trainer
 
 _HELP = {
     "bags": "demo bag directories (searched recursively)",
@@ -41,8 +43,6 @@ def register(parser: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     values = {f.name: getattr(args, f.name) for f in fields(TrainConfig)}
     if args.suite and not values["tasks"]:
-        from robossm_ros.sim.suites import list_tasks
-
         values["tasks"] = list_tasks(args.suite, "train")
     if not values["bags"]:
         raise SystemExit("robossm train: --bags is required (directories of demo bags)")
@@ -58,8 +58,6 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(json.dumps(cfg.__dict__, indent=1))
         return 0
-    from robossm_ros.train.trainer import Trainer
-
     metrics = Trainer(cfg).run()
     print(json.dumps(metrics))
     return 0

@@ -22,24 +22,25 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from tqdm import tqdm
 
+from robossm_ros.models.checkpoint import load_policy, save_policy
 from robossm_ros.models.language import embed_tasks
 from robossm_ros.models.normalization import normalization_from_arrays
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
 from robossm_ros.train.factory import untrained_policy
+from robossm_ros.train.features import build_feature_cache
 from robossm_ros.train.state import load_train_state, save_train_state
 
 
 def _dist():
-    """(rank, world, initialised) from torchrun's environment; init gloo/NCCL when world > 1."""
+    """(rank, world) from torchrun's environment; init gloo/NCCL when world > 1."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world == 1:
         return 0, 1
-    import torch.distributed as dist
-
     if not dist.is_initialized():
         dist.init_process_group("nccl" if torch.cuda.is_available() and os.environ.get("ROBOSSM_NCCL") else "gloo")
     return dist.get_rank(), world
@@ -70,8 +71,6 @@ def freeze_cameras(policy, source: str = "") -> None:
         ValueError: the source checkpoint's cameras do not fit this policy (names the checkpoint).
     """
     if source:
-        from robossm_ros.models.checkpoint import load_policy
-
         loaded = load_policy(source)
         theirs, ours = loaded.config.encoder, policy.config.encoder
         fields = ("image_size", "cnn_width", "camera_feat")
@@ -107,7 +106,7 @@ class Trainer:
         if self.rank == 0:
             self.cache = build_cache(cfg.bags, cache_dir, cfg.image_size, quiet=quiet)
         if self.world > 1:
-            torch.distributed.barrier()
+            dist.barrier()
         if self.rank != 0:
             self.cache = build_cache(cfg.bags, cache_dir, cfg.image_size, quiet=True)
         tasks = cfg.tasks or self.cache.tasks
@@ -149,8 +148,6 @@ class Trainer:
 
     def _feature_cache(self, root: Path, aug):
         """The frozen cameras' features of every cached frame (rank 0 builds, the others wait and open)."""
-        from robossm_ros.train.features import build_feature_cache
-
         def build(quiet: bool):
             return build_feature_cache(self.cache, self.policy.encoder.cameras, root,
                                        copies=self.cfg.feature_copies if aug else 0, augment=aug,
@@ -158,13 +155,11 @@ class Trainer:
 
         features = build(self.quiet) if self.rank == 0 else None
         if self.world > 1:
-            torch.distributed.barrier()
+            dist.barrier()
         return features if features is not None else build(True)
 
     # ----------------------------------------------------------------------------------------- io
     def _resume(self) -> None:
-        from robossm_ros.models.checkpoint import load_policy
-
         last = self.out / "last"
         if not (last / "optimizer.json").is_file() and (self.out / "last.old" / "optimizer.json").is_file():
             last = self.out / "last.old"  # interrupted between the two renames of _save
@@ -179,8 +174,6 @@ class Trainer:
 
     def _save(self, metrics: dict) -> None:
         """Write the checkpoint (weights, config, optimiser) to last.tmp, then swap it in for last."""
-        from robossm_ros.models.checkpoint import save_policy
-
         if self.rank != 0:
             return
         extra = {"train_config": asdict(self.cfg), "train_prompt_demos": self.cfg.prompt_demos,
@@ -225,10 +218,10 @@ class Trainer:
         metrics["global_loss"] = float(loss.detach())
         if self.world > 1:
             n_global = n_local.clone().float()
-            torch.distributed.all_reduce(n_global)
+            dist.all_reduce(n_global)
             loss = loss * (n_local.float() * self.world / n_global).to(loss.device)
             total = loss.detach().clone() / self.world  # the loss of the whole global batch
-            torch.distributed.all_reduce(total)
+            dist.all_reduce(total)
             metrics["global_loss"] = float(total)
         return loss, metrics
 
