@@ -1,4 +1,4 @@
-"""The policy API every model shares (RoboSSM, ICRT, and their MTL variants), and normalisation.
+"""The policy API every model shares (RoboSSM, ICRT, and their MTL variants).
 
 A policy is observation encoder -> causal sequence backbone -> action head. The backbone (Longhorn stack
 or Transformer) offers ``forward(h, state, gamma, return_state) -> (features, state)`` and
