@@ -1,4 +1,4 @@
-"""The policy API every model shares (RoboSSM, ICRT, and their MTL variants), and normalisation.
+"""The policy API every model shares (RoboSSM, ICRT, and their MTL variants).
 
 A policy is observation encoder -> causal sequence backbone -> action head. The backbone (Longhorn stack
 or Transformer) offers ``forward(h, state, gamma, return_state) -> (features, state)`` and
@@ -16,8 +16,6 @@ independent copy; for the Transformer the KV cache is shared copy-on-write, so k
 from __future__ import annotations
 
 import time
-import warnings
-
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
@@ -27,8 +25,10 @@ import torch
 from torch import nn
 
 from robossm_ros.data.episode import ACTION_DIM, CAMERAS, PROPRIO_DIM, Episode, EpisodeInfo
+from robossm_ros.models.compiled import CompiledOrEager
 from robossm_ros.models.encoders import FEATURE_SUFFIX, EncoderConfig, ObservationEncoder
 from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused
+from robossm_ros.models.normalization import Normalizer
 
 LOSSES = ("l1", "mse")
 VARIANTS = {
@@ -36,9 +36,6 @@ VARIANTS = {
     "icil-lang": dict(use_prompts=True, use_language=True),  # "w/ lang"
     "mtl": dict(use_prompts=False, use_language=True),  # MTL-SSM / MTL-TF: no prompts, language only
 }
-STD_FLOOR = 1e-2
-"""Smallest std used for normalisation: a dimension constant in the data (e.g. an action axis an expert never
-uses) maps to 0 instead of blowing up."""
 PREFILL_ENCODE_CHUNK = 512
 """Frames encoded at once during prefill: bounds the CNN's activation memory (~35 MB per chunk at 64 px)."""
 
@@ -130,74 +127,6 @@ class PolicyState:
         return PolicyState(self.backbone.clone(), self.language, self.prompt_demos, self.prompt_steps)
 
 
-class Normalizer(nn.Module):
-    """Proprio and action mean/std as buffers, so they travel with the weights; raw values in and out."""
-
-    def __init__(self):
-        super().__init__()
-        for name, dim in (("proprio", PROPRIO_DIM), ("actions", ACTION_DIM)):
-            self.register_buffer(f"{name}_mean", torch.zeros(dim))
-            self.register_buffer(f"{name}_std", torch.ones(dim))
-        self.is_set = False
-
-    def set(self, stats: Mapping) -> None:
-        """Args: stats {"proprio": {"mean": (9,), "std": (9,)}, "actions": {"mean": (7,), "std": (7,)}}.
-        Raises: ValueError naming the entry that is missing, mis-shaped, non-finite or has std <= 0."""
-        for name, dim in (("proprio", PROPRIO_DIM), ("actions", ACTION_DIM)):
-            if not isinstance(stats, Mapping) or not isinstance(stats.get(name), Mapping):
-                raise ValueError(f"normalization stats: missing entry {name!r} (a dict with 'mean' and 'std')")
-            for key in ("mean", "std"):
-                if key not in stats[name]:
-                    raise ValueError(f"normalization stats: missing {name}.{key}")
-                v = np.asarray(stats[name][key], dtype=np.float64)
-                if v.shape != (dim,) or not np.all(np.isfinite(v)):
-                    raise ValueError(f"normalization stats: {name}.{key} must be {dim} finite numbers, "
-                                     f"got shape {v.shape}")
-                if key == "std" and np.any(v <= 0):
-                    raise ValueError(f"normalization stats: {name}.std must be > 0, got {v.tolist()}")
-                buf = getattr(self, f"{name}_{key}")
-                buf.copy_(torch.as_tensor(v, dtype=buf.dtype))
-        self.is_set = True
-
-    def stats(self) -> dict:
-        return {name: {key: getattr(self, f"{name}_{key}").double().tolist() for key in ("mean", "std")}
-                for name in ("proprio", "actions")}
-
-    def proprio(self, p: torch.Tensor) -> torch.Tensor:
-        return (p.to(self.proprio_mean.dtype) - self.proprio_mean) / self.proprio_std
-
-    def actions(self, a: torch.Tensor) -> torch.Tensor:
-        return (a.to(self.actions_mean.dtype) - self.actions_mean) / self.actions_std
-
-    def unnormalize_actions(self, a: torch.Tensor) -> torch.Tensor:
-        return a * self.actions_std + self.actions_mean
-
-
-def normalization_from_arrays(proprio: Sequence[np.ndarray], actions: Sequence[np.ndarray]) -> dict:
-    """Mean/std over every row of the given (T, 9) proprio and (T, 7) action arrays, in the format
-    :meth:`SequencePolicy.set_normalization` takes; std floored at STD_FLOOR (a constant axis, e.g. a
-    gripper that never moves, would otherwise divide by zero).
-
-    Raises:
-        ValueError: no arrays, or a non-finite value (naming the stream).
-    """
-    if not len(proprio) or not len(actions):
-        raise ValueError("normalization: no episodes given")
-    out = {}
-    for name, arrs in (("proprio", proprio), ("actions", actions)):
-        a = np.concatenate([np.asarray(x) for x in arrs], axis=0).astype(np.float64)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"normalization: {name} contains NaN or inf")
-        out[name] = {"mean": a.mean(0).tolist(), "std": np.maximum(a.std(0), STD_FLOOR).tolist()}
-    return out
-
-
-def compute_normalization(episodes: Sequence[Episode]) -> dict:
-    """Normalisation statistics over every step of ``episodes`` (use training tasks only); see
-    :func:`normalization_from_arrays`."""
-    return normalization_from_arrays([e.proprio for e in episodes], [e.actions for e in episodes])
-
-
 def dilate(episode: Episode, alpha: int) -> Episode:
     """Time dilation (paper Fig. 6): every frame of ``episode`` repeated ``alpha`` times."""
     if int(alpha) != alpha or alpha < 1:
@@ -215,9 +144,11 @@ def _check_gamma(gamma: float) -> float:
 
 class SequencePolicy(nn.Module):
     """Encoder -> causal backbone -> action head, with normalisation and the shared API. Subclasses set
-    ``model_type`` and implement ``build_backbone(config) -> nn.Module``."""
+    ``model_type`` (the architecture's name), ``mtl_name`` (the name of its multi-task baseline) and
+    ``config_class``, and implement ``build_backbone(config) -> nn.Module``."""
 
     model_type = ""
+    mtl_name = ""
     config_class = PolicyConfig
 
     def __init__(self, config: PolicyConfig):
@@ -231,6 +162,8 @@ class SequencePolicy(nn.Module):
                                   nn.Linear(config.d_model, ACTION_DIM))
         self.normalizer = Normalizer()
         self.compile_step = False  # torch.compile the encoder of a control step (see set_runtime)
+        # the unbound function, so that a deepcopy of the policy encodes with its own weights
+        self.compiled_embed = CompiledOrEager(_embed_step, "the observation encoder", dynamic=False)
 
     def build_backbone(self, config) -> nn.Module:  # pragma: no cover - every subclass defines it
         raise TypeError(f"{type(self).__name__} must define build_backbone(config): SequencePolicy is the "
@@ -239,15 +172,15 @@ class SequencePolicy(nn.Module):
     @property
     def name(self) -> str:
         """Display name: e.g. 'robossm', 'robossm-lang', 'mtl-ssm', 'icrt', 'mtl-tf'."""
-        base = {"robossm": ("robossm", "mtl-ssm"), "icrt": ("icrt", "mtl-tf")}[self.model_type]
         if not self.config.use_prompts:
-            return base[1]
-        return base[0] + ("-lang" if self.config.use_language else "")
+            return self.mtl_name
+        return self.model_type + ("-lang" if self.config.use_language else "")
 
     # ------------------------------------------------------------------ normalisation
 
     def set_normalization(self, stats: Mapping) -> None:
-        """Set proprio/action mean and std (see :func:`compute_normalization`). Raises ValueError if malformed."""
+        """Set proprio/action mean and std (see :mod:`robossm_ros.models.normalization`). Raises ValueError if
+        malformed."""
         self.normalizer.set(stats)
 
     def normalization_stats(self) -> dict:
@@ -437,24 +370,17 @@ class SequencePolicy(nn.Module):
             return state.clone() if state is not None else self.initial_state(language)
         if not prompt:
             raise ValueError("prompt: empty list; give at least one demonstration Episode")
-        was_training = self.training
-        if was_training:  # toggling walks every module (~0.4 ms): only when needed
-            self.eval()
-        try:
-            state = state if state is not None else self.initial_state(language)
-            embs = []
-            for i, ep in enumerate(prompt):
-                if not isinstance(ep, Episode):
-                    raise ValueError(f"prompt[{i}] must be an Episode, got {type(ep).__name__}")
-                av, wr, pr = self._episode_tensors(ep, f"prompt[{i}]")
-                embs.append(self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK))
-            h = torch.cat(embs, dim=1)  # (1, P, d_model)
-            if time_dilation > 1:  # the encoder is per frame: repeating embeddings == repeating frames
-                h = h.repeat_interleave(int(time_dilation), dim=1)
-            _, bb = self.backbone(h, state.backbone, gamma, return_state=True)
-        finally:
-            if was_training:
-                self.train()
+        state = state if state is not None else self.initial_state(language)
+        embs = []
+        for i, ep in enumerate(prompt):
+            if not isinstance(ep, Episode):
+                raise ValueError(f"prompt[{i}] must be an Episode, got {type(ep).__name__}")
+            av, wr, pr = self._episode_tensors(ep, f"prompt[{i}]")
+            embs.append(self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK))
+        h = torch.cat(embs, dim=1)  # (1, P, d_model)
+        if time_dilation > 1:  # the encoder is per frame: repeating embeddings == repeating frames
+            h = h.repeat_interleave(int(time_dilation), dim=1)
+        _, bb = self.backbone(h, state.backbone, gamma, return_state=True)
         return PolicyState(bb, state.language, state.prompt_demos + len(prompt), state.prompt_steps + h.shape[1])
 
     def _obs_tensors(self, obs: Mapping):
@@ -499,16 +425,9 @@ class SequencePolicy(nn.Module):
         if not isinstance(state, PolicyState):
             raise ValueError(f"state must be a PolicyState (from prefill/initial_state), got {type(state).__name__}")
         av, wr, pr = self._obs_tensors(obs)
-        was_training = self.training
-        if was_training:  # toggling walks every module (~0.4 ms): only when needed
-            self.eval()
-        try:
-            h = self._step_embed(av, wr, pr, state.language)  # (1, 1, d_model)
-            feats, bb = self.backbone(h, state.backbone, gamma, return_state=True)
-            action = self.normalizer.unnormalize_actions(self.head(feats)[0, 0])
-        finally:
-            if was_training:
-                self.train()
+        h = self._step_embed(av, wr, pr, state.language)  # (1, 1, d_model)
+        feats, bb = self.backbone(h, state.backbone, gamma, return_state=True)
+        action = self.normalizer.unnormalize_actions(self.head(feats)[0, 0])
         return action.double().cpu().numpy(), PolicyState(bb, state.language, state.prompt_demos, state.prompt_steps)
 
     @torch.no_grad()
@@ -524,17 +443,10 @@ class SequencePolicy(nn.Module):
         gamma = _check_gamma(gamma)
         if not isinstance(state, PolicyState):
             raise ValueError(f"state must be a PolicyState (from prefill/initial_state), got {type(state).__name__}")
-        was_training = self.training
-        if was_training:
-            self.eval()
-        try:
-            av, wr, pr = self._episode_tensors(episode, "episode")
-            h = self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK)
-            feats, _ = self.backbone(h, state.backbone, gamma, return_state=True)
-            pred = self.normalizer.unnormalize_actions(self.head(feats)[0])
-        finally:
-            if was_training:
-                self.train()
+        av, wr, pr = self._episode_tensors(episode, "episode")
+        h = self._embed(av, wr, pr, state.language, chunk=PREFILL_ENCODE_CHUNK)
+        feats, _ = self.backbone(h, state.backbone, gamma, return_state=True)
+        pred = self.normalizer.unnormalize_actions(self.head(feats)[0])
         return pred.double().cpu().numpy()
 
     def num_parameters(self) -> dict[str, int]:
@@ -544,18 +456,9 @@ class SequencePolicy(nn.Module):
 
     def _step_embed(self, av, wr, pr, language) -> torch.Tensor:
         """The control step's observation embedding: eager, or torch.compile'd with ``compile_step``."""
-        if not self.compile_step or _COMPILED.get("embed_failed"):
+        if not self.compile_step:
             return self._embed(av, wr, pr, language)
-        # the unbound function is compiled once per process (guarded per policy), so a deepcopy of the
-        # policy never runs the original's weights
-        if "embed" not in _COMPILED:
-            _COMPILED["embed"] = torch.compile(_embed_step, dynamic=False)
-        try:
-            return _COMPILED["embed"](self, av, wr, pr, language)
-        except Exception as exc:  # noqa: BLE001 - any compiler failure: the same eager code
-            warnings.warn(f"torch.compile of the observation encoder failed ({exc!r}); running eagerly")
-            _COMPILED["embed_failed"] = True
-            return self._embed(av, wr, pr, language)
+        return self.compiled_embed(self, av, wr, pr, language)
 
     def warm_up_step(self, state: PolicyState | None = None, steps: int = 3) -> float:
         """Run a few control steps on blank observations (nothing is kept), so that a compiled step
@@ -610,12 +513,9 @@ class SequencePolicy(nn.Module):
             self.backbone.set_runtime(**options)
 
 
-_COMPILED: dict[str, object] = {}
-
-
 def _embed_step(policy: SequencePolicy, av, wr, pr, language) -> torch.Tensor:
     return policy._embed(av, wr, pr, language)
 
 
-__all__ = ["PolicyConfig", "PolicyState", "SequencePolicy", "Normalizer", "compute_normalization", "dilate",
+__all__ = ["PolicyConfig", "PolicyState", "SequencePolicy", "dilate",
            "VARIANTS", "LOSSES"]

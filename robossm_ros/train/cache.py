@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from robossm_ros.data.bag_discovery import find_bags
+from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.episode import ACTION_DIM, PROPRIO_DIM, Episode, EpisodeInfo
 
 CACHE_VERSION = 1
@@ -105,9 +107,6 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
     Raises:
         ValueError / robossm_ros.data.bag_format.BagError: a bag is unreadable or has another image size.
     """
-    from robossm_ros.data.bag_discovery import find_bags
-    from robossm_ros.data.bag_read import read_episode
-
     cache_dir = Path(cache_dir)
     bags = [b.resolve() for b in find_bags(bag_roots)]
     fp = fingerprint(bags, image_size)

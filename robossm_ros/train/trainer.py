@@ -22,22 +22,25 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from tqdm import tqdm
 
-from robossm_ros.models.policy import normalization_from_arrays
+from robossm_ros.models.checkpoint import load_policy, save_policy
+from robossm_ros.models.language import embed_tasks
+from robossm_ros.models.normalization import normalization_from_arrays
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
+from robossm_ros.train.factory import untrained_policy
+from robossm_ros.train.features import build_feature_cache
 from robossm_ros.train.state import load_train_state, save_train_state
 
 
 def _dist():
-    """(rank, world, initialised) from torchrun's environment; init gloo/NCCL when world > 1."""
+    """(rank, world) from torchrun's environment; init gloo/NCCL when world > 1."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world == 1:
         return 0, 1
-    import torch.distributed as dist
-
     if not dist.is_initialized():
         dist.init_process_group("nccl" if torch.cuda.is_available() and os.environ.get("ROBOSSM_NCCL") else "gloo")
     return dist.get_rank(), world
@@ -57,19 +60,6 @@ def split_episodes(cache, tasks: list[str], val_demos: int) -> tuple[list[int], 
     return train, val
 
 
-def normalization_stats(cache, episodes: list[int]) -> dict:
-    """Mean/std (floored) of proprio and actions over the given (training) episodes only."""
-    try:
-        return normalization_from_arrays([cache.frames(i)["proprio"] for i in episodes],
-                                         [cache.frames(i)["actions"] for i in episodes])
-    except ValueError:  # name the bag that holds the bad value
-        for i in episodes:
-            for key in ("proprio", "actions"):
-                if not np.all(np.isfinite(cache.frames(i)[key])):
-                    raise ValueError(f"{cache.episodes[i].bag}: {key} contains NaN or inf") from None
-        raise
-
-
 def trainable_parameters(policy) -> list:
     return [p for p in policy.parameters() if p.requires_grad]
 
@@ -81,8 +71,6 @@ def freeze_cameras(policy, source: str = "") -> None:
         ValueError: the source checkpoint's cameras do not fit this policy (names the checkpoint).
     """
     if source:
-        from robossm_ros.models.checkpoint import load_policy
-
         loaded = load_policy(source)
         theirs, ours = loaded.config.encoder, policy.config.encoder
         fields = ("image_size", "cnn_width", "camera_feat")
@@ -107,8 +95,6 @@ class Trainer:
     """One training run. ``Trainer(cfg).run()`` trains (or resumes) and returns the final metrics."""
 
     def __init__(self, cfg: TrainConfig, policy_factory=None, language_fn=None, quiet: bool = False):
-        from robossm_ros.train import factory
-
         self.cfg, self.quiet = cfg, quiet
         self.rank, self.world = _dist()
         if cfg.batch_size % self.world:
@@ -120,21 +106,24 @@ class Trainer:
         if self.rank == 0:
             self.cache = build_cache(cfg.bags, cache_dir, cfg.image_size, quiet=quiet)
         if self.world > 1:
-            torch.distributed.barrier()
+            dist.barrier()
         if self.rank != 0:
             self.cache = build_cache(cfg.bags, cache_dir, cfg.image_size, quiet=True)
         tasks = cfg.tasks or self.cache.tasks
         self.train_eps, self.val_eps = split_episodes(self.cache, tasks, cfg.val_demos)
-        self.stats = normalization_stats(self.cache, self.train_eps)
+        # from the training episodes only, std floored (a constant axis would divide by zero)
+        self.stats = normalization_from_arrays([self.cache.frames(i)["proprio"] for i in self.train_eps],
+                                               [self.cache.frames(i)["actions"] for i in self.train_eps],
+                                               sources=[self.cache.episodes[i].bag for i in self.train_eps])
         language = None
         if cfg.language:
-            language_fn = language_fn or factory.language_embeddings
+            language_fn = language_fn or embed_tasks
             language = language_fn({self.cache.episodes[i].task: self.cache.episodes[i].language
                                     for i in self.train_eps + self.val_eps})
         aug = Augment() if cfg.augment else None
         torch.manual_seed(cfg.seed)
         self.device = torch.device(cfg.device)
-        make = policy_factory or factory.build_policy
+        make = policy_factory or untrained_policy
         self.policy = make(cfg).to(self.device)
         self.policy.set_normalization(self.stats)
         self.features = None
@@ -159,8 +148,6 @@ class Trainer:
 
     def _feature_cache(self, root: Path, aug):
         """The frozen cameras' features of every cached frame (rank 0 builds, the others wait and open)."""
-        from robossm_ros.train.features import build_feature_cache
-
         def build(quiet: bool):
             return build_feature_cache(self.cache, self.policy.encoder.cameras, root,
                                        copies=self.cfg.feature_copies if aug else 0, augment=aug,
@@ -168,13 +155,11 @@ class Trainer:
 
         features = build(self.quiet) if self.rank == 0 else None
         if self.world > 1:
-            torch.distributed.barrier()
+            dist.barrier()
         return features if features is not None else build(True)
 
     # ----------------------------------------------------------------------------------------- io
     def _resume(self) -> None:
-        from robossm_ros.models.checkpoint import load_policy
-
         last = self.out / "last"
         if not (last / "optimizer.json").is_file() and (self.out / "last.old" / "optimizer.json").is_file():
             last = self.out / "last.old"  # interrupted between the two renames of _save
@@ -189,8 +174,6 @@ class Trainer:
 
     def _save(self, metrics: dict) -> None:
         """Write the checkpoint (weights, config, optimiser) to last.tmp, then swap it in for last."""
-        from robossm_ros.models.checkpoint import save_policy
-
         if self.rank != 0:
             return
         extra = {"train_config": asdict(self.cfg), "train_prompt_demos": self.cfg.prompt_demos,
@@ -235,10 +218,10 @@ class Trainer:
         metrics["global_loss"] = float(loss.detach())
         if self.world > 1:
             n_global = n_local.clone().float()
-            torch.distributed.all_reduce(n_global)
+            dist.all_reduce(n_global)
             loss = loss * (n_local.float() * self.world / n_global).to(loss.device)
             total = loss.detach().clone() / self.world  # the loss of the whole global batch
-            torch.distributed.all_reduce(total)
+            dist.all_reduce(total)
             metrics["global_loss"] = float(total)
         return loss, metrics
 
@@ -259,14 +242,12 @@ class Trainer:
     def validate(self) -> float:
         if self.val_set is None:
             return float("nan")
-        self.policy.eval()
         total, count = 0.0, 0
         for k in range(len(self.val_set)):
             batch = collate([self.val_set[k]])
             loss, _ = self.policy(_to(batch, self.device))
             n = int(batch["mask"].sum())
             total, count = total + float(loss) * n, count + n
-        self.policy.train()
         return total / max(1, count)
 
     def run(self) -> dict:
@@ -277,7 +258,6 @@ class Trainer:
         metrics: dict = {}
         bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {cfg.model}", unit="step",
                    disable=self.quiet or self.rank != 0)
-        self.policy.train()
         while self.epoch < cfg.epochs:
             self.train_set.set_epoch(self.epoch)
             t0, losses = time.perf_counter(), []
