@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from robossm_ros.data import bagio
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.models.checkpoint import load_policy
 from robossm_ros.models.normalization import STD_FLOOR
@@ -81,7 +81,7 @@ def test_a_constant_proprio_and_action_axis_trains(tmp_path):
         ep.actions[:, 3] = 0.0  # action axis 3 (a rotation the expert never commands)
         ep.info = dataclasses.replace(ep.info, suite="synthetic", task="still", language="hold still",
                                       init_state_index=d)
-        bagio.write_episode(tmp_path / "bags" / "still" / f"demo_{d:03d}", ep)
+        write_episode(tmp_path / "bags" / "still" / f"demo_{d:03d}", ep)
     t = Trainer(_cfg(tmp_path / "bags", tmp_path / "run"), quiet=True)
     assert t.stats["proprio"]["std"][6] == STD_FLOOR and t.stats["actions"]["std"][3] == STD_FLOOR
     metrics = t.run()
