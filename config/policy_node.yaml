@@ -11,9 +11,9 @@ policy_node:
     # Walk through configure and activate at start-up (one command; a failed configure exits with code 2).
     # false: stay unconfigured until `ros2 lifecycle set /policy_node configure`, then `... activate`.
     autostart: true
-    # RoboSSM or ICRT checkpoint (safetensors + JSON); the model type comes from the checkpoint.
-    # Read by configure.
-    checkpoint: REPLACE/WITH/your_checkpoint.safetensors
+    # RoboSSM or ICRT checkpoint: its directory (model.safetensors + config.json) or pretrained:NAME.
+    # The model type and the image size come from the checkpoint. Read by configure.
+    checkpoint: REPLACE/WITH/your_checkpoint_directory
     # The prompt: bag files, directories of bags or globs, read at start-up and prefilled once.
     # Set at run time to add demonstrations (a list extending this one prefills only the new bags):
     #   ros2 param set /policy_node prompt_bags "['bags/libero_object', 'more/*']"
@@ -22,7 +22,7 @@ policy_node:
     # realtime: a timer at control_rate_hz answers the freshest observation;
     # lockstep: answer each observation triple exactly once (with sim_bridge_node mode lockstep).
     mode: realtime  # read by configure
-    control_rate_hz: 20.0  # in [1, 1000] Hz
+    control_rate_hz: 20.0  # in [1, 1000] Hz; the default is the wire contract's (msg_specs/topics.yaml)
     # Task instruction, for language-conditioned checkpoints only (`w/ lang`, MTL); empty = the one
     # recorded in the first prompt bag. Settable at run time (the prompt is prefilled again).
     instruction: ""

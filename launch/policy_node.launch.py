@@ -37,7 +37,9 @@ def policy_node_arguments(prompt_bags: str, mode: str, activate: str) -> list:
     """The launch arguments of the managed policy node (robossm_sim.launch.py declares them too), with
     the defaults of the launch file that declares them."""
     return [
-        DeclareLaunchArgument("checkpoint", description="policy checkpoint (.safetensors or its directory)"),
+        DeclareLaunchArgument("checkpoint",
+                              description="policy checkpoint directory (model.safetensors + config.json) or "
+                                          "pretrained:NAME"),
         DeclareLaunchArgument("prompt_bags", default_value=prompt_bags,
                               description="YAML list of bag files, directories of bags or globs"),
         DeclareLaunchArgument("mode", default_value=mode, description="realtime or lockstep"),

@@ -40,12 +40,14 @@ def generate_launch_description():
         DeclareLaunchArgument("suite", default_value="libero_object"),
         DeclareLaunchArgument("task", default_value="", description="LIBERO task ('' = the suite's first test task)"),
         DeclareLaunchArgument("init_state", default_value="0"),
-        DeclareLaunchArgument("image_size", default_value="64"),
+        DeclareLaunchArgument("image_size", default_value="0",
+                              description="camera resolution of the bridge (0 = the checkpoint's)"),
     ]
     bridge = Node(
         package="robossm_ros", executable="sim_bridge_node", name="sim_bridge_node", output="screen",
         parameters=[{
             "suite": arg("suite"), "task": arg("task"),
+            "checkpoint": arg("checkpoint"),  # the bridge renders at the checkpoint's image size
             "init_state": ParameterValue(arg("init_state"), value_type=int),
             "image_size": ParameterValue(arg("image_size"), value_type=int),
             "mode": arg("mode"), "auto_advance": True,

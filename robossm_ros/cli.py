@@ -3,8 +3,9 @@
 Each group lives next to the code it drives and exposes ``register(parser)``; it is imported only
 when needed so ``robossm --help`` stays fast and a missing optional dependency of one group does not
 break the others. This is the entry layer: it may use the core and the ROS side alike, and it is where
-the two meet (``robossm eval --over-ros``: the core's ``eval`` parser with the ROS-side harness's way
-plugged in, so that the core never imports the ROS side).
+the two meet, so that the core never imports the ROS side: ``robossm eval --over-ros`` is the core's
+``eval`` parser with the ROS-side harness's way plugged in, ``robossm bags play`` the core's ``bags``
+parser with the bag player (a node) plugged in.
 """
 from __future__ import annotations
 
@@ -22,15 +23,44 @@ GROUPS = {
 }
 # groups that take ways of their own from the ROS side: group -> modules exposing WAY (eval's Way)
 ROS_WAYS = {"eval": ("robossm_ros.ros.eval_over_ros",)}
+PLAYER = "robossm_ros.nodes.bag_player"
+
+
+def add_bags_play(sub) -> argparse.ArgumentParser:
+    """``robossm bags play``: the subcommand the ``bags`` group takes from the ROS side."""
+    # Everything after `play` (options included, even --help) goes to the player untouched: a
+    # prefix character no argument uses keeps argparse from reading any of it as an option here.
+    p = sub.add_parser("play", help="publish a bag onto its ROS 2 topics with its original timing",
+                       add_help=False, prefix_chars="\x01")
+    p.add_argument("player_args", nargs="*", help=f"arguments of {PLAYER}.main(argv)")
+    p.set_defaults(func=bags_play)
+    return p
+
+
+def bags_play(args) -> int:
+    """Run the bag player with the arguments after ``play``."""
+    try:  # imported when run, like the groups: the player needs ROS 2 (rclpy), `bags inspect` does not
+        player = importlib.import_module(PLAYER)
+    except ImportError as exc:  # rclpy / its RMW missing
+        print(f"error: `robossm bags play` needs {PLAYER} and ROS 2 (rclpy), which could not be imported: "
+              f"{exc}", file=sys.stderr)
+        return 1
+    return int(player.main(list(args.player_args)) or 0)
+
+
+# groups that take subcommands from the ROS side: group -> functions adding each to its subparsers
+ROS_COMMANDS = {"bags": (add_bags_play,)}
 
 
 def _registrar(name: str):
-    """Import group ``name`` (and its ROS-side ways); return what adds its options to a parser."""
+    """Import group ``name`` (and its ROS-side ways or subcommands); return what adds its options to a parser."""
     mod = importlib.import_module(GROUPS[name][0])
-    if name not in ROS_WAYS:
-        return mod.register
-    ways = [importlib.import_module(m).WAY for m in ROS_WAYS[name]]
-    return lambda parser: mod.register(parser, ways)
+    if name in ROS_WAYS:
+        ways = [importlib.import_module(m).WAY for m in ROS_WAYS[name]]
+        return lambda parser: mod.register(parser, ways)
+    if name in ROS_COMMANDS:
+        return lambda parser: mod.register(parser, ROS_COMMANDS[name])
+    return mod.register
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:

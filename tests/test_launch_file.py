@@ -141,3 +141,18 @@ def test_launch_file_starts_the_package_nodes_with_declared_parameters(path, mon
 def test_the_launch_files_are_installed():
     assert 'glob("launch/*.py")' in (ROOT / "setup.py").read_text()
     assert {p.name for p in LAUNCH_FILES} >= {"robossm_sim.launch.py", "policy_node.launch.py"}
+
+
+def test_the_simulated_loop_renders_at_the_checkpoint_s_image_size(monkeypatch):
+    """The bridge is told the policy's checkpoint; its image_size argument defaults to 0 (= the checkpoint's)."""
+    for name, module in _stand_ins().items():
+        monkeypatch.setitem(sys.modules, name, module)
+    path = ROOT / "launch" / "robossm_sim.launch.py"
+    entities = runpy.run_path(str(path))["generate_launch_description"]().args[0]
+    defaults = {e.args[0]: e.kwargs.get("default_value") for e in entities
+                if type(e).__name__ == "DeclareLaunchArgument"}
+    assert defaults["image_size"] == "0"
+    (bridge,) = [e for e in entities if type(e).__name__ == "Node" and e.kwargs["executable"] == "sim_bridge_node"]
+    (params,) = bridge.kwargs["parameters"]
+    assert _configurations(params["checkpoint"]) == ["checkpoint"]
+    assert _configurations(params["image_size"]) == ["image_size"]

@@ -29,10 +29,7 @@ MAY_IMPORT = {
     "entry": {"core", "nodes", "ros", "entry"},
 }
 # (importer, imported) -> why it is still there; an entry that no longer occurs fails the test (remove it)
-KNOWN = {
-    ("robossm_ros.data.cli", "robossm_ros.nodes.bag_player"):
-        "`robossm bags play` reaches the player by name; it belongs in the entry layer, as eval --over-ros",
-}
+KNOWN: dict[tuple[str, str], str] = {}
 
 
 def layer_of(module: str) -> str | None:

@@ -1,9 +1,9 @@
-"""``robossm bench ros``: the serving figures of issue 5, measured.
+"""``robossm bench ros``: the serving figures, measured: prefill time, latency over DDS, camera conversion.
 
 1. Prompt prefill time for 1 to 32 demonstration bags (in process: reading the bags, then
    ``policy.prefill``; median of ``--repeat`` runs after one warm-up call).
 2. Observation-to-action latency over DDS (p50 / p99 / max) and the achieved control rate, against
-   a real ``policy_node`` process (lockstep: event-driven answers; realtime: its 20 Hz timer), over
+   a real ``policy_node`` process (lockstep: event-driven answers; realtime: its control-rate timer), over
    a long run (``--duration``).
 3. With ``--camera 1280x720``: the same with a robot's cameras, the demo frames upscaled into
    1280x720 pictures sent as raw bgr8 and/or JPEG (``--camera-formats``), so the node's crop/resize
@@ -22,10 +22,12 @@ import sys
 import time
 from pathlib import Path
 
+from robossm_ros.data.contract import load_contract
+
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``robossm bench ros`` to ``parser`` and set ``func=run``."""
-    parser.add_argument("--checkpoint", required=True, help="policy checkpoint (.safetensors or its directory)")
+    parser.add_argument("--checkpoint", required=True, help="policy checkpoint directory (or pretrained:NAME)")
     parser.add_argument("--bags", nargs="+", required=True, metavar="PATH",
                         help="demo bags (files, directories, globs); cycled if fewer than the largest count")
     parser.add_argument("--prefill-counts", type=int, nargs="*", default=[1, 2, 4, 8, 16, 32],
@@ -35,7 +37,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--modes", nargs="*", choices=("lockstep", "realtime"), default=["lockstep", "realtime"],
                         help="policy_node modes to measure latency in; none to skip")
     parser.add_argument("--duration", type=float, default=60.0, help="seconds measured per mode")
-    parser.add_argument("--rate", type=float, default=20.0, help="observation rate (Hz) of the probe")
+    parser.add_argument("--rate", type=float, default=load_contract().control_rate_hz,
+                        help="observation rate (Hz) of the probe (default: the control rate)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch threads for the in-process prefill (default 1, as policy_node's torch_threads)")
@@ -100,9 +103,8 @@ def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, ste
     latency is compared with.
 
     ``period_s`` paces the steps as a control loop does (one step per period, the process idle in
-    between); 0 steps back to back. Paced steps are slower here: while the process sleeps, other
-    processes run on its core and the step starts with cold caches (measured 4.6-4.8 ms paced at
-    20 Hz vs 2.9-3.1 ms back to back, on a loaded 2-core host).
+    between); 0 steps back to back. On a loaded machine paced steps are slower: while the process sleeps,
+    other processes run on its core and the step starts with cold caches.
     """
     import time
 
@@ -195,7 +197,7 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     ep = read_episode(paths[0])
     frames = {"agentview": ep.agentview, "wrist": ep.wrist, "proprio": ep.proprio}
     params = {"checkpoint": str(Path(checkpoint).resolve()), "prompt_bags": paths[:prompt_demos], "mode": mode,
-              "device": device, "control_rate_hz": 20.0, "compile_step": bool(compile_step)}
+              "device": device, "control_rate_hz": load_contract().control_rate_hz, "compile_step": bool(compile_step)}
     if camera is not None:
         for cam in ("agentview", "wrist"):
             if camera_format == "jpeg":
@@ -249,9 +251,9 @@ def run(args: argparse.Namespace) -> int:
         camera = parse_camera(args.camera) if args.camera else None
         runs = [(None, "")] if camera is None else [(camera, f) for f in args.camera_formats]
         if camera is not None:
-            from robossm_ros.models.checkpoint import read_checkpoint_info
+            from robossm_ros.models.checkpoint import checkpoint_image_size
 
-            size = int(read_checkpoint_info(args.checkpoint)["config"]["encoder"]["image_size"])
+            size = checkpoint_image_size(args.checkpoint)
             conv = bench_conversion(args.bags, camera, size, args.camera_formats, args.conversion_frames)
             result["conversion"] = {"camera": args.camera, "image_size": size, **conv}
             for fmt, c in conv.items():

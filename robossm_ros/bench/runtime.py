@@ -19,6 +19,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
+from robossm_ros.data.contract import load_contract
 from robossm_ros.data.episode import Episode
 from robossm_ros.models.icrt import ICRTConfig, ICRTPolicy
 from robossm_ros.models.policy import PREFILL_ENCODE_CHUNK, SequencePolicy
@@ -79,7 +80,8 @@ def random_episodes(n: int, length: int, image_size: int, seed: int = 0) -> list
     for _ in range(n):
         img = lambda: r.integers(0, 256, (length, image_size, image_size, 3), dtype=np.uint8)  # noqa: E731
         eps.append(Episode(img(), img(), r.normal(size=(length, 7)), r.uniform(0, 0.04, (length, 2)),
-                           r.uniform(-1, 1, (length, 7)), np.arange(length, dtype=np.int64) * 50_000_000))
+                           r.uniform(-1, 1, (length, 7)),
+                           np.arange(length, dtype=np.int64) * load_contract().period_ns))
     return eps
 
 

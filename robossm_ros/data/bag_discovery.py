@@ -8,7 +8,7 @@ from pathlib import Path
 
 from robossm_ros.data.bag_format import BagError, is_bag_dir
 from robossm_ros.data.bag_read import read_episode
-from robossm_ros.data.episode import Episode
+from robossm_ros.data.episode import Episode, EpisodeInfo
 
 _GLOB_CHARS = set("*?[")
 
@@ -66,6 +66,13 @@ def _walk(path: Path, seen: set[tuple[int, int]] | None = None) -> Iterator[Path
     for child in sorted(path.iterdir()):
         if child.is_dir() and not child.name.startswith("."):
             yield from _walk(child, seen)
+
+
+def bag_task(bag: str | Path, info: EpisodeInfo | None) -> str:
+    """The task of the bag ``bag`` whose demo_info is ``info``: the one it records, else (a bag recorded
+    elsewhere carries no demo_info) the name of the folder it sits in, one folder per task as
+    ``robossm demos generate`` lays them out."""
+    return info.task if info is not None and info.task else Path(bag).parent.name
 
 
 def iter_episodes(sources: str | Path | Iterable[str | Path], skip_bad: bool = False,

@@ -47,7 +47,7 @@ def bag_location(path: Path) -> Path:
 
 def _load_metadata(bag: Path) -> dict:
     """metadata.yaml's rosbag2_bagfile_information, parsed with libyaml (rosbags' own pure-Python
-    parse costs ~50 ms per bag, more than decoding a 200-step 64 px episode)."""
+    parse costs more than decoding a short episode)."""
     path = bag / "metadata.yaml"
     try:
         doc = yaml.load(path.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))

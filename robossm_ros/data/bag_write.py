@@ -22,7 +22,7 @@ FORMAT_VALUE = "demo-bag-1"
 _INFINITE = QosTime(9223372036, 854775807)  # how rosbag2 (Jazzy) writes an infinite QoS duration
 # demo_info is latched so a late subscriber of `ros2 bag play` still gets it. The streams record
 # no QoS profile: players then use rosbag2's default (reliable, volatile, keep last 10), and
-# metadata.yaml stays small (rosbags parses it in pure Python: ~3 ms per profile per read).
+# metadata.yaml stays small (rosbags parses it in pure Python, every profile on every read).
 _LATCHED_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
                    _INFINITE, _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)
 _MAX_STAMP_NS = (2**31 - 1) * 10**9  # builtin_interfaces/Time.sec is int32

@@ -1,21 +1,22 @@
 """``robossm bags ...``: inspect, play and benchmark demonstration bags.
 
 - ``robossm bags inspect PATH [PATH...]``: topics, types, message counts, duration, demo info.
-- ``robossm bags play ...``: publish a bag over ROS 2 (implemented in robossm_ros.nodes.bag_player,
-  imported only when used so this module stays ROS-free).
+- ``robossm bags play ...``: publish a bag over ROS 2 (robossm_ros.nodes.bag_player); the entry layer
+  (robossm_ros/cli.py) plugs it in through :func:`register`'s ``commands``, so this module never
+  reaches the ROS side.
 - ``robossm bags bench PATH_OR_DIR``: read throughput (MB/s, episodes/s); with ``--synthetic N``
   it first writes N synthetic episodes there and reports write throughput too.
 """
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import statistics
 import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -25,10 +26,10 @@ from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.bag_summary import summarize_bag
 from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.contract import TopicMap, load_contract
-from robossm_ros.data.episode import Episode, EpisodeInfo
+from robossm_ros.data.episode import IMAGE_SIZE, Episode, EpisodeInfo
 
 
-def synthetic_episode(steps: int = 200, image_size: int = 64, seed: int = 0, noise: float = 3.0) -> Episode:
+def synthetic_episode(steps: int = 200, image_size: int = IMAGE_SIZE, seed: int = 0, noise: float = 3.0) -> Episode:
     """A demo-shaped Episode with images that compress roughly like renders (not uniform noise).
 
     Each camera shows a smooth colour gradient, a moving blob (the 'object') and sensor noise;
@@ -130,16 +131,6 @@ def cmd_inspect(args) -> int:
     return 1 if failed else 0
 
 
-def cmd_play(args) -> int:
-    try:
-        player = importlib.import_module("robossm_ros.nodes.bag_player")
-    except ImportError as exc:  # module not written yet, or rclpy / its RMW missing
-        print(f"error: `robossm bags play` needs robossm_ros.nodes.bag_player and ROS 2 (rclpy), "
-              f"which could not be imported: {exc}", file=sys.stderr)
-        return 1
-    return int(player.main(list(args.player_args)) or 0)
-
-
 def _bag_bytes(bag: Path) -> int:
     return sum(p.stat().st_size for p in bag.iterdir() if p.is_file()) if bag.is_dir() else bag.stat().st_size
 
@@ -188,9 +179,15 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def register(parser: argparse.ArgumentParser) -> None:
-    """Add ``inspect``, ``play`` and ``bench`` under the ``bags`` group parser."""
-    sub = parser.add_subparsers(dest="bags_command", metavar="{inspect,play,bench}")
+def register(parser: argparse.ArgumentParser, commands: tuple[Callable, ...] = ()) -> None:
+    """Add ``inspect`` and ``bench`` under the ``bags`` group parser, and the subcommands of ``commands``.
+
+    Args:
+        parser: the ``bags`` group's parser.
+        commands: functions that each add one subcommand to the group's subparsers (the entry layer's
+            ``play``, from the ROS side), added after ``inspect``.
+    """
+    sub = parser.add_subparsers(dest="bags_command")
     topic_help = ("map a role to the bag's topic name, e.g. wrist_image=/hand/image_raw "
                   "(roles: agentview_image, wrist_image, joint_states, action, demo_info, namespace)")
 
@@ -201,21 +198,18 @@ def register(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=cmd_inspect)
 
-    # Everything after `play` (options included, even --help) goes to the player untouched: a
-    # prefix character no argument uses keeps argparse from reading any of it as an option here.
-    p = sub.add_parser("play", help="publish a bag onto its ROS 2 topics with its original timing",
-                       add_help=False, prefix_chars="\x01")
-    p.add_argument("player_args", nargs="*", help="arguments of robossm_ros.nodes.bag_player.main(argv)")
-    p.set_defaults(func=cmd_play)
+    for add in commands:
+        add(sub)
 
     p = sub.add_parser("bench", help="measure bag read (and with --synthetic, write) throughput")
     p.add_argument("path", metavar="PATH_OR_DIR", help="a bag or a directory of bags")
     p.add_argument("--synthetic", type=int, default=0, metavar="N",
                    help="first write N synthetic episodes into PATH_OR_DIR (must be empty or new)")
     p.add_argument("--steps", type=int, default=200, help="steps per synthetic episode")
-    p.add_argument("--image-size", type=int, default=64, help="image size of synthetic episodes (px)")
+    p.add_argument("--image-size", type=int, default=IMAGE_SIZE, help="image size of synthetic episodes (px)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first synthetic episode")
     p.add_argument("--noise", type=float, default=3.0,
                    help="pixel noise std of synthetic images (0: noise-free like a render)")
     p.add_argument("--repeat", type=int, default=1, help="read passes; the median is reported")
     p.set_defaults(func=cmd_bench)
+    sub.metavar = "{" + ",".join(sub.choices) + "}"

@@ -6,7 +6,8 @@ Conventions (the same everywhere: bags, training, evaluation, nodes):
 - ``joint_pos`` (T, 7) and ``gripper`` (T, 2) are float64, as in sensor_msgs/JointState;
 - ``actions`` (T, 7) float64: OSC_POSE delta (dx, dy, dz, droll, dpitch, dyaw) + gripper, in [-1, 1];
   ``actions[t]`` is the action taken after observing step t;
-- ``stamps_ns`` (T,) int64 nanoseconds, one per control step (20 Hz in generated demos);
+- ``stamps_ns`` (T,) int64 nanoseconds, one per control step (generated demos: one control period of the
+  wire contract, ``robossm_ros.data.contract.load_contract().period_ns``, apart);
 - ``object_poses`` (optional, training-only ground truth from the simulator, never a policy input):
   :class:`ObjectPoses` with ``poses`` (T, n_objects, 7) float64 = world-frame position xyz (m)
   then quaternion (x, y, z, w), one row per name in ``names``.
@@ -27,7 +28,26 @@ MAX_ABS_VALUE = 1e6
 """Largest joint position, gripper width or action magnitude an episode may hold. No joint angle, width or
 command in any unit comes near it; a larger (finite) value is corruption, and would overflow float32 once
 normalised (1e38 / std 0.01), poisoning a policy's recurrent state."""
-CONTROL_RATE_HZ = 20.0
+IMAGE_SIZE = 64
+"""Camera image side in pixels (images are square) of new demonstrations, training runs and encoders, and of
+a simulator that serves no checkpoint. Whatever serves or evaluates a checkpoint takes the checkpoint's own
+(``encoder.image_size``, :func:`robossm_ros.models.checkpoint.checkpoint_image_size`)."""
+IMAGE_SIZE_RANGE = (32, 1024)
+"""Image sides a policy takes and the simulator renders, inclusive: the encoder's four stride-2
+convolutions need 32 px; 1024 px bounds what one render costs. Bags may hold any size (a policy refuses
+bags of another size than its own)."""
+
+
+def check_image_size(size, what: str = "image_size") -> int:
+    """``size`` as a camera image side in :data:`IMAGE_SIZE_RANGE`.
+
+    Raises:
+        ValueError: not an int in the range (naming ``what`` and the range).
+    """
+    lo, hi = IMAGE_SIZE_RANGE
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not lo <= size <= hi:
+        raise ValueError(f"{what} must be an int in [{lo}, {hi}] (pixels per side), got {size!r}")
+    return int(size)
 
 
 @dataclass

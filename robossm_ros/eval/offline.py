@@ -33,13 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from robossm_ros.eval.protocol import _seed
+from robossm_ros.models.conditioning import prompt_state
 
 
 def query_l1(policy, prompt: list, query) -> float:
     """Mean |predicted - recorded| action of ``query`` after ``prompt``, in normalised action units."""
     import torch
 
-    state = policy.prefill(prompt) if prompt else policy.initial_state()
+    state = prompt_state(policy, prompt)
     pred = torch.from_numpy(policy.predict_actions(query, state))
     target = torch.from_numpy(np.asarray(query.actions, np.float64))
     norm = policy.normalizer

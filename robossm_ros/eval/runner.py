@@ -15,15 +15,17 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from robossm_ros.data.bag_discovery import bag_task
 from robossm_ros.eval.protocol import Point, ResultsFile, select_init_states, select_prompt
 from robossm_ros.eval.rollout import run_episode
+from robossm_ros.models.conditioning import prompt_state, task_language
 
 _W: dict = {}  # per-worker caches
 ROUND = 5  # episodes per point per round of the job order (see evaluate)
 
 
 def bags_by_task(bag_root: str | Path) -> dict[str, tuple[list[Path], dict[Path, int]]]:
-    """Every bag under ``bag_root`` by task (its demo_info's, else its directory's name): the task's
+    """Every bag under ``bag_root`` by task (:func:`robossm_ros.data.bag_discovery.bag_task`): the task's
     bags (sorted) and the init state each came from (-1 when unknown). One pass over the bags."""
     from robossm_ros.data.bag_discovery import find_bags
     from robossm_ros.data.bag_summary import summarize_bag
@@ -31,7 +33,7 @@ def bags_by_task(bag_root: str | Path) -> dict[str, tuple[list[Path], dict[Path,
     out: dict[str, tuple[list[Path], dict[Path, int]]] = {}
     for bag in find_bags(bag_root):
         info = summarize_bag(bag).info
-        name = info.task if info and info.task else bag.parent.name
+        name = bag_task(bag, info)
         pool, init_of = out.setdefault(name, ([], {}))
         pool.append(bag)
         init_of[bag] = info.init_state_index if info else -1
@@ -88,13 +90,14 @@ def _prompt_state(point: Point, prompt_bags: list[str], device: str):
     if key not in _W:
         policy = _policy(point.checkpoint, device)
         episodes = [read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
-        language = None
-        if policy.config.use_language:  # the `w/ lang` and MTL variants: the prompt task's instruction
-            from robossm_ros.models.language import embed
-
-            language = embed([language_of(point.suite, point.prompt_task or point.task)])[0]
-        _W[key] = policy.prefill(episodes, gamma=point.gamma, time_dilation=point.dilation, language=language)
+        _W[key] = prompt_state(policy, episodes, _language(policy, point), gamma=point.gamma,
+                               time_dilation=point.dilation)
     return _W[key]
+
+
+def _language(policy, point: Point):
+    """The `w/ lang` and MTL variants are conditioned on the prompt task's instruction."""
+    return task_language(policy, language_of(point.suite, point.prompt_task or point.task))
 
 
 def language_of(suite: str, task: str) -> str:
@@ -150,12 +153,7 @@ def _tsne(policy, point: Point, prompt_bags: list[str], trace: list[dict], path:
 
     prompt = [read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
     rollout = {k: np.stack([o[k] for o in trace]) for k in ("agentview", "wrist", "proprio")}
-    language = None
-    if policy.config.use_language:
-        from robossm_ros.models.language import embed
-
-        language = embed([language_of(point.suite, point.prompt_task or point.task)])[0]
-    feats, seg = trajectory_features(policy, prompt, rollout, language)
+    feats, seg = trajectory_features(policy, prompt, rollout, _language(policy, point))
     return tsne_plot(feats, seg, path, f"{point.model}: {point.task} (N_test={point.prompt_demos})")
 
 
@@ -199,7 +197,7 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         the results file with every episode of every point.
     """
     from robossm_ros.eval.swap import target_of
-    from robossm_ros.models.checkpoint import checkpoint_digest, read_checkpoint_info
+    from robossm_ros.models.checkpoint import checkpoint_digest, checkpoint_image_size
 
     if threads is not None and threads < 1:
         raise ValueError(f"--threads must be at least 1, got {threads}")
@@ -210,7 +208,7 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
     jobs = []
     for point, e, init, prompt in plan:
         if point.checkpoint not in sizes:
-            sizes[point.checkpoint] = read_checkpoint_info(point.checkpoint)["config"]["encoder"]["image_size"]
+            sizes[point.checkpoint] = checkpoint_image_size(point.checkpoint)
         if not res.has(point, e):
             jobs.append((point, e, init, list(prompt), sizes[point.checkpoint]))
     if not jobs:

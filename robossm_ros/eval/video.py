@@ -6,9 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
+from robossm_ros.data.contract import load_contract
 
-def write_video(path: str | Path, frames: list[np.ndarray], fps: float = 20.0) -> Path:
+
+def write_video(path: str | Path, frames: list[np.ndarray], fps: float | None = None) -> Path:
     """Write (H, W, 3) uint8 frames to ``path`` (.gif or .mp4); returns the path.
+
+    ``fps`` defaults to the control rate (one frame per control step plays in real time).
 
     Raises:
         ValueError: no frames, or frames of different shapes.
@@ -20,6 +24,7 @@ def write_video(path: str | Path, frames: list[np.ndarray], fps: float = 20.0) -
     shape = frames[0].shape
     if any(f.shape != shape for f in frames):
         raise ValueError(f"{path}: frames have different shapes (first is {shape})")
+    fps = fps or load_contract().control_rate_hz
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     stack = np.stack(frames).astype(np.uint8)

@@ -19,6 +19,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from robossm_ros import __version__
+from robossm_ros.data.episode import check_image_size
 from robossm_ros.models.policy import SequencePolicy
 from robossm_ros.models.registry import POLICY_CLASSES, build_policy
 
@@ -125,6 +126,22 @@ def read_checkpoint_info(path) -> dict:
         # The format version is the compatibility contract; a different package version is only noted.
         warnings.warn(f"{cfg_path}: written by robossm_ros {meta['package_version']}, loading with {__version__}")
     return meta
+
+
+def checkpoint_image_size(path) -> int:
+    """The camera image side a checkpoint takes (its ``encoder.image_size``), read from its config.json
+    without loading weights: what serves or evaluates it (policy_node, sim_bridge_node, the evaluations)
+    renders and fits images to.
+
+    Raises:
+        CheckpointError: the checkpoint cannot be read, or its config has no valid image size.
+    """
+    meta = read_checkpoint_info(path)
+    try:
+        return check_image_size(meta["config"]["encoder"]["image_size"], "encoder.image_size")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{resolve_checkpoint(path) / CONFIG_FILE}: key 'config.encoder.image_size': "
+                              f"{exc if isinstance(exc, ValueError) else 'missing'}") from None
 
 
 def load_policy(path, device: str | torch.device = "cpu") -> SequencePolicy:

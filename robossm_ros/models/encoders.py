@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from robossm_ros.data.episode import CAMERAS, PROPRIO_DIM
+from robossm_ros.data.episode import CAMERAS, IMAGE_SIZE, PROPRIO_DIM, check_image_size
 
 LANGUAGE_DIM = 384  # all-MiniLM-L6-v2 sentence embeddings
 CHANNELS_LAST_MIN_BATCH = 64  # frames from which a no-grad CNN call runs channels-last (see CameraCNN.forward)
@@ -22,12 +22,12 @@ FEATURE_SUFFIX = "_feat"  # batch key of a camera's precomputed CNN features: "a
 class EncoderConfig:
     """Sizes of the observation encoder."""
 
-    image_size: int = 64
-    """Square camera images, pixels per side. 64 is the project default: rendering costs the same at
-    64/84/128 px but a training step does not (measured on a 2-core CPU: 1.7 s at 64 px vs 2.8 s at 84 px); 128 also works."""
+    image_size: int = IMAGE_SIZE
+    """Square camera images, pixels per side, in ``robossm_ros.data.episode.IMAGE_SIZE_RANGE``. The default
+    is the project's: rendering costs about the same at 64, 84 or 128 px, a training step grows with it."""
     cnn_width: int = 16
-    """Channels of the first conv layer; layers use w, 2w, 4w, 8w. 16 keeps the encoder (which dominates a
-    CPU training step) at ~0.2 ms per image forward+backward at 64 px."""
+    """Channels of the first conv layer; layers use w, 2w, 4w, 8w. 16 keeps the encoder, which dominates a
+    CPU training step, small."""
     camera_feat: int = 128
     """Feature size per camera after the CNN."""
     proprio_feat: int = 64
@@ -38,8 +38,7 @@ class EncoderConfig:
     """Size of the language embedding vector given as input (384 for all-MiniLM-L6-v2)."""
 
     def __post_init__(self):
-        if self.image_size < 32:
-            raise ValueError(f"EncoderConfig.image_size must be >= 32 (four stride-2 convs), got {self.image_size}")
+        check_image_size(self.image_size, "EncoderConfig.image_size")
         for name in ("cnn_width", "camera_feat", "proprio_feat", "language_feat", "language_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"EncoderConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -64,9 +63,9 @@ class CameraCNN(nn.Module):
         """Args: images (N, H, W, 3) uint8. Returns: (N, out_features)."""
         dtype = self.proj.weight.dtype
         # Memory layout only (the result is the same to rounding): NCHW-contiguous for small batches - for a
-        # channels-last input the conv re-lays out its weights on every call (a 128x64x3x3 copy in the last
-        # layer; ~0.2 ms per batch-1 image) - but channels-last for large batches without gradients (prefill,
-        # feature caching), where oneDNN's NHWC kernels ran 1.65x faster (512 frames at 64 px, 2 threads).
+        # channels-last input the conv re-lays out its weights on every call (a copy of each layer's weights,
+        # which costs more than a batch-1 image's convolution) - but channels-last for large batches without
+        # gradients (prefill, feature caching), where oneDNN's NHWC kernels are faster.
         layout = (torch.channels_last if images.shape[0] >= CHANNELS_LAST_MIN_BATCH and not torch.is_grad_enabled()
                   else torch.contiguous_format)
         x = images.permute(0, 3, 1, 2).to(dtype, copy=True, memory_format=layout)  # (N, 3, H, W)

@@ -11,32 +11,20 @@ The paper's equation for the input term omits x_t; the reference implementation 
 do we. :func:`longhorn_eps` and :func:`longhorn_terms` are the only torch code that writes the discretisation
 and :func:`longhorn_update` the only torch code that applies it; the blockwise and chunked whole-sequence paths
 and the O(1) control step all call them. The fused scan (:mod:`robossm_ros.models.longhorn_fused`) restates
-the same update, in the same operation order, as numba kernels; tests/models/test_longhorn_fused.py holds it
-equal to a :func:`longhorn_update` loop (1e-10 in float64) and checks its gradients with gradcheck.
+the same update, in the same operation order, as numba kernels; the tests hold it equal to a
+:func:`longhorn_update` loop (1e-10 in float64) and check its gradients with gradcheck.
 
-Whole-sequence path (training, prompt prefill; ``ScanOptions.scan``). Measured on the 2-core target CPU with
-``robossm bench scan --threads 2 --train-steps 576 --train-batch 4 --d-inner D --no-compile`` for D = 256 and
-512 (d_state 16, torch 2 threads, numba 2 threads; the host's background demo generation paused; medians of 3):
-
-                                             prefill B=1 T=6400      train B=4 T=576 fwd+bwd
-                                             d_inner 256 / 512       d_inner 256 / 512
-    fused numba kernels (default)            0.015 / 0.081 s         0.040 / 0.038 s
-    blocks of 32 unrolled steps, eager       0.17  / 0.28 s          0.44  / 0.50 s
-    chunked log-space scan, chunk 16         0.24  / 9.7 s           0.34  / 0.62 s
-    chunked log-space scan, chunk 32         0.21  / 0.40 s          0.29  / 0.62 s
-
-(d 256 cannot cost more than d 512: the 0.040 s is noise from the shared host, where other jobs may have run;
-a direct timing of ``fused_scan`` from beta before the demo generation started gave 0.013 / 0.024 s. The d 512
-chunk-16 prefill is as measured, not explained.) The fused kernels keep each
-(group of value channels x m) state slab in registers / L1 and never write a (T, d, m) tensor; the blockwise
-loop makes several torch passes over a (B, d, m) state per step, and the log-space form ~11 passes over
-(T, d, m) tensors (memory-bound here; it may win on a GPU). The fused scan therefore is the default where numba
-imports (``default_scan``), with "blockwise" the fallback and reference and "chunked" an option; CPU
-float32/float64 only (other devices and dtypes take the blockwise path). All three keep one state per block /
-chunk for the backward, not one per step (peak resident memory in the runs above, d 512 training: fused 0.62,
-blockwise 0.67, chunked 1.0 GB). ``compile=True`` compiles the blockwise block with torch.compile (it does not apply to
-the fused scan); it was not timed in the runs above. numba compiles the fused kernels on first use (~12 s per
-process without a cache) and caches them on disk: call :func:`warm_up_fused` at start-up.
+Whole-sequence path (training, prompt prefill; ``ScanOptions.scan``). Three implementations, timed side by
+side by ``robossm bench scan``: the fused numba kernels keep each (group of value channels x m) state slab in
+registers / L1 and never write a (T, d, m) tensor, and on a CPU run several times faster than the others in
+prefill and training alike; the blockwise loop (blocks of 32 unrolled steps) makes several torch passes over a
+(B, d, m) state per step; the log-space chunked scan makes ~11 passes over (T, d, m) tensors (memory-bound on a
+CPU; it may win on a GPU). The fused scan therefore is the default where numba imports (``default_scan``), with
+"blockwise" the fallback and reference and "chunked" an option; CPU float32/float64 only (other devices and
+dtypes take the blockwise path). All three keep one state per block / chunk for the backward, not one per step,
+so their peak memory is close. ``compile=True`` compiles the blockwise block with torch.compile (it does not
+apply to the fused scan). numba compiles the fused kernels on first use (seconds per process without a cache)
+and caches them on disk: call :func:`warm_up_fused` at start-up.
 """
 from __future__ import annotations
 
@@ -186,9 +174,9 @@ class ScanOptions:
     compilation fails."""
 
     compile_step: bool = False
-    """torch.compile the one-step (control) update of the whole stack: measured 2.1 vs 3.2 ms per step at
-    the paper size (1 thread). Its first step compiles (~20 s), so warm it up before a control loop; off by
-    default, falls back to eager with a warning if compilation fails."""
+    """torch.compile the one-step (control) update of the whole stack: a faster control step. Its first step
+    compiles (tens of seconds), so warm it up before a control loop; off by default, falls back to eager with a
+    warning if compilation fails."""
 
     def __post_init__(self):
         if self.scan not in SCANS:
@@ -288,9 +276,8 @@ def causal_depthwise_conv(x_pad: torch.Tensor, weight: torch.Tensor, bias: torch
     """Depthwise causal conv over time, time-major, as a sum of d_conv shifted products.
 
     Equals ``F.conv1d`` with ``groups=d`` on the transposed input, but stays in the (B, T, d) layout the
-    projections use: the two transposes around oneDNN's conv cost more than the conv (27 vs 21 ms at
-    T = 1600, 150 vs 65 ms at T = 6400, d = 1024), and for one control step oneDNN's fixed cost per call
-    (0.33 ms) was a sixth of the whole step.
+    projections use: the two transposes around oneDNN's conv cost more than the conv itself, and for one
+    control step oneDNN's fixed cost per call is a sizeable part of the whole step.
 
     Args: x_pad (B, d_conv - 1 + T, d), the d_conv - 1 previous inputs then this call's; weight (d, 1, d_conv);
         bias (d,). Returns: (B, T, d).

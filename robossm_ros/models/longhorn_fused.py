@@ -23,23 +23,21 @@ states), and torch sums them.
 The forward's arithmetic is written in the same order as :func:`longhorn_update` and compiled without
 fast-math (no reassociation, no fused multiply-add contraction), so a step rounds as the torch step does
 except for the order of the k.k and s q sums. The backward allows reassociation and contraction only (no
-finite-math or other assumptions): its sums over value channels (dk, dq) then vectorise, which halved its time
-(measured 64 -> 32 ms at B=4, T=576, d=512, 2 threads, loaded host); gradients differ from autograd through
-the torch loop by rounding only (~1e-15 relative in float64). float32 and float64 are supported; every
-intermediate stays in the input dtype.
+finite-math or other assumptions): its sums over value channels (dk, dq) then vectorise, which makes it about
+twice as fast; gradients differ from autograd through the torch loop by rounding only (~1e-15 relative in
+float64). float32 and float64 are supported; every intermediate stays in the input dtype.
 
 Compilation: the kernels are ``numba.njit(parallel=True, cache=True)``. The first call per dtype compiles
-(~12 s for both dtypes' forward and backward on the target CPU) and writes numba's on-disk cache: next to this
-module (``__pycache__``), or, when that directory is read-only, numba's per-user cache directory
-(``~/.cache/numba``); ``NUMBA_CACHE_DIR`` overrides both. Later processes load the cache in ~0.3 s; editing
-this file invalidates it. :func:`warm_up` does that compile-or-load for both dtypes on tiny
-inputs, so a node can pay it at start-up, before it reports ready, instead of in its first prefill.
+(seconds) and writes numba's on-disk cache: next to this module (``__pycache__``), or, when that directory is
+read-only, numba's per-user cache directory (``~/.cache/numba``); ``NUMBA_CACHE_DIR`` overrides both. Later
+processes load the cache in a fraction of that; editing this file invalidates it. :func:`warm_up` does that
+compile-or-load for both dtypes on tiny inputs, so a node can pay it at start-up, before it reports ready,
+instead of in its first prefill.
 
 Threads: each call runs on ``min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)`` numba threads (one
 for a call smaller than ``SERIAL_BELOW`` updates), so ``torch.set_num_threads`` governs this scan as it governs
-the torch ops around it. As for those, 2 threads on a 2-core host that another job is using can be slower than
-1: measured 180 vs 80 ms for a B=4, T=576, d=512 forward + backward while a demo generation (another session,
-so its nice 19 does not yield to this one) ran, against 38 ms with 2 threads once it was paused.
+the torch ops around it. As for those, on a machine whose cores another job keeps busy, 2 threads can be slower
+than 1.
 """
 from __future__ import annotations
 
@@ -58,12 +56,12 @@ except Exception as exc:  # noqa: BLE001 - numba missing or broken (e.g. built a
 BLOCK = 32
 """Default steps between stored states when gradients are needed (``ScanOptions.block`` in the model): the
 backward recomputes at most this many states per task, and the forward keeps ceil(T / BLOCK) states of
-(B, d, m). 32 and 64 measured the same at B=4, T=576, d=512."""
+(B, d, m). 32 and 64 ran equally fast."""
 
 GROUP = 16
 """Value channels per parallel task: a (m, GROUP) state slab (1 KiB in float32 at m = 16) and, in the
 backward, a (BLOCK, m, GROUP) block of recomputed states (32 KiB) stay in the core's L1/L2 cache. 8 and 32
-measured slower (fewer vector lanes busy / more cache pressure)."""
+ran slower (fewer vector lanes busy / more cache pressure)."""
 
 DTYPES = (torch.float32, torch.float64)
 
@@ -266,7 +264,7 @@ def _backward_kernel(x, k, q, e, saved, dy, ds_out, from_beta, block, group, dx,
 
 SERIAL_BELOW = 1 << 18
 """Calls with fewer state updates than this (B * T * d * m) run on one thread: waking a second one costs
-more (measured ~1 ms on a loaded 2-core host) than such a call's whole work."""
+more than such a call's whole work."""
 
 
 def threads_for(B: int, T: int, d: int, m: int) -> int:

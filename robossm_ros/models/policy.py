@@ -476,8 +476,8 @@ class SequencePolicy(nn.Module):
     def warm_up(self) -> str:
         """Pay every first-call cost now (before a node reports ready); returns what was done.
 
-        A fresh process's first prefill took ~9x a warm one: the Longhorn kernels compile or load from
-        numba's disk cache, and the CNN's and the scan's kernels are set up on first use; its first step
+        A fresh process's first prefill takes several times a warm one: the Longhorn kernels compile or load
+        from numba's disk cache, and the CNN's and the scan's kernels are set up on first use; its first step
         likewise. This runs, on blank inputs (nothing is kept): the fused kernels' warm-up (RoboSSM, where
         numba is available), one prefill longer than an encoder chunk (prompted policies), and
         :meth:`warm_up_step` (which also compiles a ``compile_step`` control step).

@@ -29,8 +29,8 @@ class RoboSSMConfig(PolicyConfig):
     PRESETS = {
         # The paper's configuration: 4 Longhorn blocks, d = 512, m = 16 (~6.7M backbone parameters).
         "paper": dict(d_model=512, n_layer=4, d_state=16),
-        # CPU default for training here: d_model 256 costs little more per training step than 128 at
-        # batch 4 x 750 steps, because the image encoder dominates (measured; see the README / report).
+        # CPU default for training: d_model 256 costs little more per training step than 128 at
+        # batch 4 x 750 steps, because the image encoder dominates.
         "cpu": dict(d_model=256, n_layer=4, d_state=16),
         # Tests only.
         "tiny": dict(d_model=32, n_layer=2, d_state=4, encoder=_TINY_ENCODER),

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
+from robossm_ros.data.contract import load_contract
 from robossm_ros.data.episode import CAMERAS
 from robossm_ros.nodes.camera import INTERPOLATIONS, check_crop_box
 
@@ -53,14 +54,14 @@ class ParamSpec:
 @lru_cache(maxsize=1)
 def parameters() -> tuple[ParamSpec, ...]:
     """Every parameter of policy_node, in the order ``--help`` lists them."""
-    from robossm_ros.data.contract import load_contract
-
     c = load_contract()
     specs = [
         ParamSpec("autostart", True, "start",
                   "walk through configure and activate at start-up (a failed configure then ends the process "
                   "with exit code 2 and the reason); false: stay unconfigured until ~/change_state"),
-        ParamSpec("checkpoint", "", "configure", "RoboSSM or ICRT checkpoint (.safetensors or its directory)"),
+        ParamSpec("checkpoint", "", "configure",
+                  "RoboSSM or ICRT checkpoint: its directory (model.safetensors + config.json) or pretrained:NAME; "
+                  "its image size is the cameras' (no parameter sets it)"),
         ParamSpec("device", "cpu", "configure", "torch device: cpu, cuda, cuda:N, mps"),
         ParamSpec("mode", "realtime", "configure",
                   "realtime (a control_rate_hz timer answers the freshest observation) or lockstep (each "
@@ -138,7 +139,7 @@ def bag_list(value) -> list[str]:
 def validate_parameter(name: str, value) -> str | None:
     """Why ``value`` is not acceptable for parameter ``name`` (None if it is). ROS-free; tested."""
     if name == "checkpoint" and not value:
-        return "checkpoint must name a checkpoint (a .safetensors file or its directory)"
+        return "checkpoint must name a checkpoint (its directory, or pretrained:NAME)"
     if name == "control_rate_hz" and not (_number(value) and CONTROL_RATE_HZ[0] <= value <= CONTROL_RATE_HZ[1]):
         return f"control_rate_hz must be in [{CONTROL_RATE_HZ[0]:g}, {CONTROL_RATE_HZ[1]:g}] Hz, got {value!r}"
     if name == "gamma" and not (_number(value) and 0 < value <= 1):

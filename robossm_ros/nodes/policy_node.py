@@ -68,6 +68,7 @@ import time
 import traceback
 
 import numpy as np
+import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
@@ -77,16 +78,18 @@ from sensor_msgs.msg import CompressedImage, Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from robossm_ros.models.finite import NonFiniteError, checked_step
 from robossm_ros.data.episode import CAMERAS
+from robossm_ros.eval.rollout import clip_action, policy_obs
+from robossm_ros.models.checkpoint import load_policy
+from robossm_ros.models.finite import NonFiniteError, checked_step
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.camera import CameraFit, check_crop_box
 from robossm_ros.nodes.convert import ConversionError, UnsupportedEncodingError
 from robossm_ros.nodes.params import (MODES, bag_list, parameter_usage, parameters, request_problem,  # noqa: F401
                                       validate_parameter)
 from robossm_ros.nodes.prompt import PromptManager, instruction_embedding, warm_up
-from robossm_ros.nodes.spin import spin_node
 from robossm_ros.nodes.recorder import DemoRecorder
+from robossm_ros.nodes.spin import spin_node
 from robossm_ros.nodes.sync import ObservationSync, RateMeter, RollingStats
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -228,8 +231,6 @@ class PolicyNode(LifecycleNode):
         self.policy = self.prompt = self.state = None
         gc.collect()
         if device.startswith("cuda"):
-            import torch
-
             torch.cuda.empty_cache()
 
     def _check_parameters(self) -> None:
@@ -284,15 +285,10 @@ class PolicyNode(LifecycleNode):
 
     def _load(self) -> None:
         """Load the checkpoint, read the prompt bags and prefill (once)."""
-        import torch
-
-        from robossm_ros.models.checkpoint import load_policy
-
         log = self.get_logger()
         if self._p("torch_threads") > 0:
             # a batch-1 control step is too small to gain from intra-op threads, and on a loaded
-            # machine their hand-offs dominate its latency (measured: p90 15 ms at 1 thread, 108 ms
-            # at 2, on a busy 2-core host)
+            # machine their hand-offs dominate its latency
             torch.set_num_threads(self._p("torch_threads"))
         t0 = time.perf_counter()
         self.policy = load_policy(self._p("checkpoint"), device=self._p("device"))
@@ -303,8 +299,8 @@ class PolicyNode(LifecycleNode):
             # torch.compile the control step (encoder, and RoboSSM's Longhorn step): compiled here, before
             # the services appear, so the first real observation is answered at full speed
             self.policy.set_runtime(compile_step=True)
-        # before ready: a fresh process's first prefill and step pay compilation / kernel set-up (the
-        # first 32-demo prefill took ~9x a warm one), which a prompt set at run time must not
+        # before ready: a fresh process's first prefill and step pay compilation / kernel set-up (several
+        # times a warm one), which a prompt set at run time must not
         log.info(warm_up(self.policy))
         self.image_hw = _policy_image_hw(self.policy)  # every camera frame is fitted to this
         sources = bag_list(self._p("prompt_bags"))
@@ -497,8 +493,6 @@ class PolicyNode(LifecycleNode):
                 self.get_logger().warning(f"no action: {r.detail}", throttle_duration_sec=2.0)
 
     def _step_and_publish(self, stamp: int, values: dict) -> None:
-        from robossm_ros.eval.rollout import clip_action, policy_obs
-
         jp, gr = values["joint_states"]
         obs = policy_obs({"agentview": values["agentview"], "wrist": values["wrist"],
                           "joint_pos": jp, "gripper": gr})
@@ -622,6 +616,7 @@ def _model_name(policy) -> str:
 
 
 def _policy_image_hw(policy) -> tuple[int, int]:
+    """(H, W) of the images ``policy`` takes: its checkpoint's image size (no parameter sets it)."""
     size = int(policy.config.encoder.image_size)
     return size, size
 

@@ -24,9 +24,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from robossm_ros.data.bag_discovery import read_episodes
+from robossm_ros.data.bag_discovery import find_bags, read_episodes
+from robossm_ros.data.bag_summary import summarize_bag
 from robossm_ros.data.episode import Episode
+from robossm_ros.models.conditioning import prompt_state
 from robossm_ros.models.finite import proprio_problem, state_problem
+from robossm_ros.models.language import embed
 
 _KEEP = object()  # "leave this as it is" (None is a valid language: no language)
 
@@ -214,16 +217,12 @@ class PromptManager:
     def _prefill(self, demos: list[PromptDemo], gamma: float | None = None, language=_KEEP):
         gamma = self.gamma if gamma is None else gamma
         language = self.language if language is _KEEP else language
-        if demos:
-            return self.policy.prefill([d.episode for d in demos], gamma=gamma, language=language)
-        return self.policy.initial_state(language)  # no prompt (yet, cleared, or MTL): before any demo
+        # no demos (yet, cleared, or MTL): the state before any demonstration
+        return prompt_state(self.policy, [d.episode for d in demos], language, gamma=gamma)
 
 
 def instruction_from_bags(sources: list[str]) -> str:
     """The language instruction recorded in the first bag of ``sources`` (its demo_info), or ""."""
-    from robossm_ros.data.bag_discovery import find_bags
-    from robossm_ros.data.bag_summary import summarize_bag
-
     if not sources:
         return ""
     bags = find_bags(sources)
@@ -237,14 +236,11 @@ def instruction_embedding(instruction: str, sources: list[str]):
     Raises:
         ValueError: no instruction at all (a bag recorded elsewhere has none: set one).
     """
-    from robossm_ros.models.language import embed
-
     text = instruction or instruction_from_bags(sources)
     if not text:
         raise ValueError("this checkpoint conditions on language: set the `instruction` parameter (the "
                          "prompt bags carry no demo_info instruction)")
     return embed([text])[0], text
-
 
 
 def warm_up(policy) -> str:

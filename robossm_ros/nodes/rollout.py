@@ -9,18 +9,17 @@ stepper. Evaluation over ROS in lockstep must reproduce the in-process outcomes,
 - ``step(a)``: the action is clipped to [-1, 1] (``clip_action``: policies regress actions), then one
   simulator step; the episode ends on LIBERO's success or at ``max_steps``;
 - the outcome: success, steps taken, score (``robossm_ros.sim.suites.episode_score``: the fraction of
-  goal predicates for partial-credit suites, else success) and a SHA-256 of the applied (clipped,
-  float64) actions, so two rollouts can be compared action for action.
+  goal predicates for partial-credit suites, else success) and the SHA-256 of the applied actions
+  (``robossm_ros.eval.rollout.ActionDigest``), so two rollouts can be compared action for action.
 """
 from __future__ import annotations
 
-import hashlib
 import time
 from typing import Any
 
 import numpy as np
 
-from robossm_ros.eval.rollout import clip_action
+from robossm_ros.eval.rollout import ActionDigest, clip_action
 from robossm_ros.sim.suites import episode_score, uses_partial_credit
 
 
@@ -43,7 +42,7 @@ class EpisodeRunner:
     def _reset_record(self) -> None:
         self.steps = 0
         self.success = False
-        self._digest = hashlib.sha256()
+        self._digest = ActionDigest()
         self._t0 = time.monotonic()
 
     def start(self, init_state: int) -> dict:
@@ -66,7 +65,7 @@ class EpisodeRunner:
             raise RuntimeError("no episode is running: call start(init_state) first")
         action = clip_action(action)
         obs, done, success = self.env.step(action)  # rejects non-finite / wrong-shape actions
-        self._digest.update(action.tobytes())
+        self._digest.update(action)
         self.steps += 1
         self.success = bool(success)
         if done:

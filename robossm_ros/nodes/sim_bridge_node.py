@@ -15,6 +15,9 @@ Subscribes:
   action            sensor_msgs/JointState (names dx..gripper), header.stamp = observation answered;
                     values are clipped to [-1, 1] before stepping, as the in-process evaluator does
                     (robossm_ros.eval.rollout.clip_action); a non-finite action is dropped
+Cameras: square, ``image_size`` pixels per side; 0 (the default) = the size of the checkpoint the
+``checkpoint`` parameter names (what the policy it serves takes), or
+``robossm_ros.data.episode.IMAGE_SIZE`` when it names none.
 Services:
   ~/reset           std_srvs/Trigger: (re)start an episode from the current parameters
   ~/next_episode    std_srvs/Trigger: init_state += 1 (wrapping), then start it
@@ -29,20 +32,21 @@ Timing modes (parameter ``mode``):
   cannot stall an evaluation. Deterministic: the outcome depends only on the policy's answers.
 - ``realtime``: the simulator steps at ``control_rate_hz`` whether or not an action came; without an
   action received since the previous step, the arm holds still (zero motion, gripper as last
-  commanded). Rendering two cameras costs ~70-130 ms per step on a 2-core CPU, so the achieved rate
-  there is below 20 Hz; diagnostics report it.
+  commanded). On a small CPU rendering two cameras can take longer than a control period, so the
+  achieved rate is lower; diagnostics report it.
 
 Episodes: ``autostart`` begins one at start-up; ``auto_advance`` begins the next (init_state + 1)
 when one ends; otherwise call a service. With ``policy_reset_service`` (e.g. "/policy_node/reset")
 the bridge calls that std_srvs/Trigger and publishes the episode's first observation only after it
 answered: the policy then starts every episode from a fresh prompt state, in order, which is what
-makes lockstep evaluation deterministic across episodes. Parameters (suite, task, image_size, seed,
-max_steps, init_state) take effect at the next episode.
+makes lockstep evaluation deterministic across episodes. Parameters (suite, task, image_size,
+checkpoint, seed, max_steps, init_state) take effect at the next episode.
 """
 from __future__ import annotations
 
 import json
 import sys
+import textwrap
 import time
 
 import numpy as np
@@ -55,11 +59,14 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from robossm_ros.data.episode import IMAGE_SIZE, IMAGE_SIZE_RANGE, check_image_size
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.convert import ConversionError
-from robossm_ros.nodes.spin import spin_node
 from robossm_ros.nodes.rollout import EpisodeRunner
+from robossm_ros.nodes.spin import spin_node
 from robossm_ros.nodes.sync import RateMeter, RollingStats
+from robossm_ros.sim import suites
+from robossm_ros.sim.libero_env import LiberoEnv  # LIBERO itself loads when the first env is built
 
 MODES = ("lockstep", "realtime")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -71,7 +78,9 @@ PARAMETERS = (  # name, default, what it does (declared in this order; listed by
     ("task", "", "LIBERO task name; '' = the suite's first test task"),
     ("init_state", 0, "LIBERO init state of the next episode"),
     ("max_steps", 0, "episode limit; 0 = the suite's"),
-    ("image_size", 64, "camera resolution (square), in [8, 1024]"),
+    ("image_size", 0, f"camera resolution (square), in [{IMAGE_SIZE_RANGE[0]}, {IMAGE_SIZE_RANGE[1]}]; 0 = the "
+                      f"checkpoint's (encoder.image_size), or {IMAGE_SIZE} without one"),
+    ("checkpoint", "", "the served policy's checkpoint, read for its image size only (image_size 0); '' = none"),
     ("seed", 0, "simulator reset seed"),
     ("mode", "realtime", "realtime (step at control_rate_hz) or lockstep (one step per answering action)"),
     ("control_rate_hz", convert.wire_contract().control_rate_hz, "realtime step rate"),
@@ -86,8 +95,6 @@ PARAMETERS = (  # name, default, what it does (declared in this order; listed by
 
 def usage() -> str:
     """``sim_bridge_node --help``."""
-    import textwrap
-
     lines = ["usage: sim_bridge_node [-h] [--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r FROM:=TO] ...]",
              "", (__doc__ or "").strip(), "", "parameters (default):"]
     for name, default, what in PARAMETERS:
@@ -104,13 +111,35 @@ def _validate(params) -> str | None:
             return f"mode must be one of {MODES}, got {v!r}"
         if p.name in ("control_rate_hz", "resend_s", "policy_reset_timeout_s") and not (isinstance(v, (int, float)) and v > 0):
             return f"{p.name} must be > 0, got {v!r}"
-        if p.name == "image_size" and not (isinstance(v, int) and 8 <= v <= 1024):
-            return f"image_size must be an int in [8, 1024], got {v!r}"
+        if p.name == "image_size" and v != 0:
+            try:
+                check_image_size(v)
+            except ValueError as exc:
+                return f"{exc} (or 0: the checkpoint's)"
+        if p.name == "checkpoint" and not isinstance(v, str):
+            return f"checkpoint must be a string (a checkpoint directory, or '' for none), got {v!r}"
         if p.name in ("init_state", "max_steps", "seed") and not (isinstance(v, int) and v >= 0):
             return f"{p.name} must be an int >= 0 (max_steps 0 = the suite's limit), got {v!r}"
         if p.name == "suite" and not v:
             return "suite must not be empty"
     return None
+
+
+def image_size_for(image_size: int, checkpoint: str) -> int:
+    """The camera resolution to render: ``image_size``, or when it is 0 the checkpoint's (its
+    ``encoder.image_size``), or :data:`~robossm_ros.data.episode.IMAGE_SIZE` without a checkpoint.
+
+    Raises:
+        CheckpointError (a ValueError): the checkpoint cannot be read.
+    """
+    if image_size:
+        return check_image_size(image_size)
+    if not checkpoint:
+        return IMAGE_SIZE
+    # torch (robossm_ros.models imports it): only a bridge told a checkpoint pays for loading it
+    from robossm_ros.models.checkpoint import checkpoint_image_size
+
+    return checkpoint_image_size(checkpoint)
 
 
 class SimBridgeNode(Node):
@@ -165,7 +194,7 @@ class SimBridgeNode(Node):
     # ----------------------------------------------------------------------------- parameters
     @staticmethod
     def _parameter_names() -> tuple[str, ...]:
-        return ("suite", "task", "init_state", "max_steps", "image_size", "seed", "mode",
+        return ("suite", "task", "init_state", "max_steps", "image_size", "checkpoint", "seed", "mode",
                 "control_rate_hz", "resend_s", "policy_reset_timeout_s")
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -177,14 +206,12 @@ class SimBridgeNode(Node):
 
     # ----------------------------------------------------------------------------- episodes
     def _ensure_env(self):
-        from robossm_ros.sim import suites
-        from robossm_ros.sim.libero_env import LiberoEnv
-
         suite, task = self._param("suite"), self._param("task")
         if not task:
             task = suites.get_suite(suite).test_tasks[0]
         max_steps = self._param("max_steps") or None
-        key = (suite, task, self._param("image_size"), self._param("seed"), max_steps)
+        size = image_size_for(self._param("image_size"), self._param("checkpoint"))
+        key = (suite, task, size, self._param("seed"), max_steps)
         if self._env is None or key != self._env_key:
             if self._env is not None:
                 self._env.close()

@@ -16,7 +16,6 @@ ROS-free at import (rclpy is imported when a run starts), so the ``robossm`` CLI
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import signal
 import sys
@@ -26,17 +25,16 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from robossm_ros.data.bag_discovery import find_bags
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.bag_summary import summarize_bag
 from robossm_ros.eval.cli import Way
-from robossm_ros.eval.rollout import clip_action, run_episode
+from robossm_ros.eval.rollout import ActionDigest, run_episode
 from robossm_ros.eval.runner import language_of
 from robossm_ros.jsonl import append_jsonl
-from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info, resolve_checkpoint
-from robossm_ros.models.language import embed
+from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy, resolve_checkpoint
+from robossm_ros.models.conditioning import prompt_state, task_language
 from robossm_ros.ros.launcher import Launcher
 from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv
@@ -113,7 +111,7 @@ def resolve_image_size(cfg: OverRosConfig) -> int:
     Raises:
         CheckpointError: the checkpoint cannot be read; ValueError: ``cfg.image_size`` is set and differs.
     """
-    size = int(read_checkpoint_info(cfg.checkpoint)["config"]["encoder"]["image_size"])
+    size = checkpoint_image_size(cfg.checkpoint)
     if cfg.image_size and cfg.image_size != size:
         raise ValueError(f"--image-size {cfg.image_size}, but {resolve_checkpoint(cfg.checkpoint)} takes "
                          f"{size}x{size} images (leave --image-size out to use the checkpoint's)")
@@ -213,13 +211,9 @@ def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
     bags = resolve_prompt(cfg)
     task = resolve_task(cfg)
     policy = load_policy(cfg.checkpoint, device=cfg.device)
-    language = None
-    if policy.config.use_language:  # what the node embeds from its `instruction` parameter
-        language = embed([language_of(cfg.suite, task)])[0]
-    if policy.config.use_prompts:
-        state = policy.prefill([read_episode(b) for b in bags], gamma=cfg.gamma, language=language)  # node order
-    else:  # MTL: the node ignores prompt bags
-        state = policy.initial_state(language)
+    language = task_language(policy, language_of(cfg.suite, task))  # what the node gets as `instruction`
+    prompt = [read_episode(b) for b in bags] if policy.config.use_prompts else []  # node order; MTL: none
+    state = prompt_state(policy, prompt, language, gamma=cfg.gamma)
     cfg = replace(cfg, image_size=resolve_image_size(cfg))
     env = LiberoEnv(cfg.suite, task, image_size=cfg.image_size, cameras=True, seed=cfg.seed,
                     max_steps=cfg.max_steps or None)
@@ -238,19 +232,19 @@ def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
 
 
 class _ActionDigest:
-    """Wraps a policy; hashes each action as the simulator receives it (clipped, float64)."""
+    """Wraps a policy; hashes each action as the simulator receives it, as the bridge does."""
 
     def __init__(self, policy):
         self.policy = policy
-        self._h = hashlib.sha256()
+        self._digest = ActionDigest()
 
     def step(self, obs, state, **kwargs):
         action, state = self.policy.step(obs, state, **kwargs)
-        self._h.update(clip_action(np.asarray(action, np.float64).reshape(-1)).tobytes())
+        self._digest.update(action)
         return action, state
 
     def hexdigest(self) -> str:
-        return self._h.hexdigest()
+        return self._digest.hexdigest()
 
 
 # ------------------------------------------------------------------------------------ results

@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+from robossm_ros.data.episode import IMAGE_SIZE
+
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Add the ``demos`` subcommands to the group's parser (see robossm_ros/cli.py)."""
@@ -29,7 +31,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                    help="dataset root; bags go to OUT/<suite>/<task>/demo_<init:03d> "
                         "(default $ROBOSSM_DATA/demos)")
     g.add_argument("--workers", type=int, default=1, help="simulator processes (one env each)")
-    g.add_argument("--image-size", type=int, default=64, help="camera resolution in pixels")
+    g.add_argument("--image-size", type=int, default=IMAGE_SIZE, help="camera resolution in pixels")
     g.add_argument("--seed", type=int, default=0, help="expert randomness seed")
     g.add_argument("--scenes", choices=("libero", "sampled"), default="libero",
                    help="libero: LIBERO's 50 fixed init states (the evaluation scenes); sampled: "

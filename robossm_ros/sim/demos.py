@@ -29,11 +29,10 @@ from typing import Callable
 
 import numpy as np
 
-from robossm_ros.data.episode import CONTROL_RATE_HZ, Episode, EpisodeInfo, ObjectPoses
+from robossm_ros.data.contract import load_contract
+from robossm_ros.data.episode import IMAGE_SIZE, Episode, EpisodeInfo, ObjectPoses, check_image_size
 from robossm_ros.sim import suites as _suites
 from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE  # cheap: libero loads on first env
-
-STEP_NS = int(round(1e9 / CONTROL_RATE_HZ))  # 50 ms at 20 Hz
 
 
 def demo_path(out: str | Path, suite: str, task: str, init_state_index: int) -> Path:
@@ -188,7 +187,7 @@ def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str) -
         joint_pos=np.stack(frames["joint_pos"]).astype(np.float64),
         gripper=np.stack(frames["gripper"]).astype(np.float64),
         actions=np.asarray(actions, dtype=np.float64),
-        stamps_ns=np.arange(T, dtype=np.int64) * STEP_NS,
+        stamps_ns=np.arange(T, dtype=np.int64) * load_contract().period_ns,
         info=EpisodeInfo(suite=suite, task=env.task_name, language=env.language,
                          init_state_index=int(init_state_index), success=True),
         object_poses=ObjectPoses(object_names, poses),
@@ -226,7 +225,7 @@ class AttemptResult:
     seconds: float = 0.0
 
 
-def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_size: int = 64,
+def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_size: int = IMAGE_SIZE,
                 out: str | None = None, writer: Callable | None = None,
                 cameras: bool = True) -> AttemptResult:
     """One expert attempt; with ``out`` set, a success is re-rendered and written as a bag.
@@ -286,9 +285,9 @@ class GenerateConfig:
     split: str = "all"
     """train, test or all."""
     workers: int = 1
-    """Simulator processes (one env each); 2 on this 2-core machine is ~2x."""
-    image_size: int = 64
-    """Camera resolution (square)."""
+    """Simulator processes (one env each); throughput grows about linearly up to one per core."""
+    image_size: int = IMAGE_SIZE
+    """Camera resolution (square), in ``robossm_ros.data.episode.IMAGE_SIZE_RANGE``."""
     seed: int = 0
     """Expert randomness seed (per attempt: seed, task, init state)."""
     max_init_states: int = 50
@@ -325,8 +324,7 @@ class GenerateConfig:
             self.max_init_states = max(self.max_init_states, 2 * self.per_task + 10)
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
-        if not 8 <= self.image_size <= 1024:
-            raise ValueError(f"image_size must be in [8, 1024], got {self.image_size}")
+        self.image_size = check_image_size(self.image_size)
 
 
 @dataclass

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from robossm_ros.data.episode import ACTION_DIM
+from robossm_ros.data.episode import ACTION_DIM, IMAGE_SIZE, check_image_size
 from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
 
 # LIBERO's camera names for the project's two cameras ("agentview", "wrist").
@@ -79,8 +79,8 @@ class LiberoEnv:
         suite: a project suite from ``suites.yaml`` (e.g. ``"libero_object"``, ``"kitchen"``) or a
             LIBERO benchmark name (``"libero_90"``); it selects the LIBERO benchmark and max steps.
         task_name: the exact LIBERO task name.
-        image_size: square camera resolution in pixels (64 is the project default; 128 works).
-        cameras: render the two cameras. Without them a step costs ~7 ms instead of ~100 ms; the
+        image_size: square camera resolution in pixels, in ``robossm_ros.data.episode.IMAGE_SIZE_RANGE``.
+        cameras: render the two cameras. Without them a step costs about a tenth as much; the
             experts run that way and the successful runs are re-rendered.
         seed: base seed of the reset randomness (fixture placement); the reset for init state i
             uses ``seed + i`` so it is reproducible.
@@ -92,12 +92,11 @@ class LiberoEnv:
         ValueError: bad image size / settle steps / max steps.
     """
 
-    def __init__(self, suite: str, task_name: str, image_size: int = 64, cameras: bool = True,
+    def __init__(self, suite: str, task_name: str, image_size: int = IMAGE_SIZE, cameras: bool = True,
                  seed: int = 0, settle_steps: int = 20, max_steps: int | None = None):
         from robossm_ros.sim import suites as _suites
 
-        if not isinstance(image_size, (int, np.integer)) or not 8 <= image_size <= 1024:
-            raise ValueError(f"image_size must be an int in [8, 1024], got {image_size!r}")
+        image_size = check_image_size(image_size)
         if settle_steps < 0:
             raise ValueError(f"settle_steps must be >= 0, got {settle_steps}")
         self.suite = suite

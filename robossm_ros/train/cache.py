@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from robossm_ros.data.bag_discovery import find_bags
+from robossm_ros.data.bag_discovery import bag_task, find_bags
+from robossm_ros.data.contract import load_contract
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.episode import ACTION_DIM, PROPRIO_DIM, Episode, EpisodeInfo
 
@@ -90,7 +91,7 @@ class DemoCache:
             agentview=np.array(f["agentview"]), wrist=np.array(f["wrist"]),
             joint_pos=proprio[:, :7].copy(), gripper=proprio[:, 7:].copy(),
             actions=f["actions"].astype(np.float64),
-            stamps_ns=np.arange(e.length, dtype=np.int64) * 50_000_000,
+            stamps_ns=np.arange(e.length, dtype=np.int64) * load_contract().period_ns,
             info=EpisodeInfo(e.suite, e.task, e.language, e.init_state_index, True))
 
 
@@ -144,11 +145,8 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
             files["proprio"].write(ep.proprio.astype(np.float32).tobytes())
             files["actions"].write(ep.actions.astype(np.float32).tobytes())
             i = ep.info
-            # Bags recorded elsewhere carry no demo_info: their task is the name of the folder they
-            # sit in (one folder per task, as `robossm demos generate` lays them out).
-            task = i.task or bag.parent.name
-            episodes.append(CachedEpisode(frames, len(ep), i.suite, task, i.language, i.init_state_index,
-                                          str(bag)))
+            episodes.append(CachedEpisode(frames, len(ep), i.suite, bag_task(bag, i), i.language,
+                                          i.init_state_index, str(bag)))
             frames += len(ep)
     finally:
         for f in files.values():

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from robossm_ros.data.episode import IMAGE_SIZE, check_image_size
 from robossm_ros.models.registry import MODEL_NAMES, MTL_MODEL_TYPES
 
 ENCODER_MODES = ("end_to_end", "frozen")
@@ -48,7 +49,7 @@ class TrainConfig:
     model: str = "robossm"
     size: str = "cpu"
     tasks: list[str] = field(default_factory=list)
-    image_size: int = 64
+    image_size: int = IMAGE_SIZE
     prompt_demos: int = 2
     language: bool = False
     val_demos: int = 2
@@ -83,8 +84,7 @@ class TrainConfig:
             raise ValueError(f"batch_size={self.batch_size}, epochs={self.epochs}: both must be >= 1")
         if not 0 < self.lr_min <= self.lr:
             raise ValueError(f"lr={self.lr}, lr_min={self.lr_min}: need 0 < lr_min <= lr")
-        if self.image_size < 32:
-            raise ValueError(f"image_size={self.image_size}: expected >= 32")
+        check_image_size(self.image_size)
         self.betas = tuple(self.betas)
         if self.encoder not in ENCODER_MODES:
             raise ValueError(f"encoder={self.encoder!r}: expected one of {ENCODER_MODES}")

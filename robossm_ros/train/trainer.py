@@ -25,7 +25,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from robossm_ros.models.checkpoint import load_policy, save_policy
+from robossm_ros.models.checkpoint import PRETRAINED_PREFIX, load_policy, save_policy
 from robossm_ros.models.language import embed_tasks
 from robossm_ros.models.normalization import normalization_from_arrays
 from robossm_ros.train.cache import build_cache
@@ -81,6 +81,21 @@ def freeze_cameras(policy, source: str = "") -> None:
         policy.encoder.cameras.load_state_dict(loaded.encoder.cameras.state_dict())
     for p in policy.encoder.cameras.parameters():
         p.requires_grad_(False)
+
+
+def recorded_config(cfg: TrainConfig) -> dict:
+    """The training config as its checkpoints record it: every path relative to the run directory
+    (``out``, recorded as "."), so that a checkpoint copied elsewhere names no directory of the machine
+    it was trained on."""
+    out = Path(cfg.out).resolve()
+
+    def relative(path: str) -> str:
+        if not path or path.startswith(PRETRAINED_PREFIX):
+            return path
+        return os.path.relpath(Path(path).resolve(), out)
+
+    return asdict(cfg) | {"out": ".", "bags": [relative(b) for b in cfg.bags],
+                          "cache_dir": relative(cfg.cache_dir), "encoder_from": relative(cfg.encoder_from)}
 
 
 def cosine_lr(step: int, total: int, lr: float, lr_min: float) -> float:
@@ -176,7 +191,7 @@ class Trainer:
         """Write the checkpoint (weights, config, optimiser) to last.tmp, then swap it in for last."""
         if self.rank != 0:
             return
-        extra = {"train_config": asdict(self.cfg), "train_prompt_demos": self.cfg.prompt_demos,
+        extra = {"train_config": recorded_config(self.cfg), "train_prompt_demos": self.cfg.prompt_demos,
                  "epoch": self.epoch, "step": self.step, "metrics": metrics,
                  "train_tasks": sorted({self.cache.episodes[i].task for i in self.train_eps}),
                  "cache_fingerprint": self.cache.fingerprint,

@@ -1,14 +1,16 @@
 """Many bags: paths, directories and globs; bad bags skipped or reported; symlink loops."""
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import warnings
 
 import pytest
 
-from robossm_ros.data.bag_discovery import find_bags, iter_episodes, read_episodes
+from robossm_ros.data.bag_discovery import bag_task, find_bags, iter_episodes, read_episodes
 from robossm_ros.data.bag_format import BagError
 from robossm_ros.data.bag_write import write_episode
+from robossm_ros.data.episode import EpisodeInfo
 from tests.data.bag_helpers import assert_same, random_episode
 
 
@@ -64,3 +66,17 @@ def test_directory_with_one_bad_bag(tmp_path):
         warnings.simplefilter("ignore")
         read_episodes(root / "task_b", skip_bad=True)
 
+
+
+def test_a_bag_without_a_task_is_of_the_task_its_folder_names(tmp_path):
+    from robossm_ros.eval.runner import bags_by_task
+    from robossm_ros.train.cache import build_cache
+
+    ep = random_episode(steps=4, size=32)
+    ep.info = dataclasses.replace(ep.info, task="")  # a bag recorded elsewhere names no task
+    bag = write_episode(tmp_path / "bags" / "pick_up_the_milk" / "demo_000", ep)
+    assert bag_task(bag, None) == bag_task(bag, ep.info) == "pick_up_the_milk"
+    assert bag_task(bag, EpisodeInfo(task="recorded")) == "recorded"
+    # the evaluation's task index and the training cache follow the same rule
+    assert list(bags_by_task(tmp_path / "bags")) == ["pick_up_the_milk"]
+    assert build_cache([tmp_path / "bags"], tmp_path / "cache", 32, quiet=True).episodes[0].task == "pick_up_the_milk"

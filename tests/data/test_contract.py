@@ -8,7 +8,7 @@ import yaml
 
 from robossm_ros.data.bag_format import typestore
 from robossm_ros.data.contract import ROLES, TopicMap, load_contract
-from robossm_ros.data.episode import ACTION_NAMES, CONTROL_RATE_HZ, PROPRIO_DIM
+from robossm_ros.data.episode import ACTION_NAMES, PROPRIO_DIM
 from robossm_ros.resources import share_dir
 
 
@@ -17,7 +17,7 @@ def test_contract_matches_topics_yaml():
     doc = yaml.safe_load((spec_dir / "topics.yaml").read_text())
     c = load_contract()
     assert c.source == spec_dir.resolve()
-    assert c.control_rate_hz == doc["control_rate_hz"] == CONTROL_RATE_HZ
+    assert c.control_rate_hz == doc["control_rate_hz"] == 20.0
     assert c.period_ns == 50_000_000
     for role in ROLES:
         assert c.topics[role].name == doc["topics"][role]["name"]
@@ -76,3 +76,24 @@ def test_broken_contract_names_file_and_field(tmp_path, edit, match):
     with pytest.raises(ValueError, match=match) as err:
         load_contract(spec)
     assert str(spec) in str(err.value)
+
+
+def test_every_stamp_spacing_and_rate_default_is_the_contract_s(monkeypatch):
+    """The control rate lives in topics.yaml only: with the contract at 10 Hz, generated stamps are 100 ms
+    apart and the nodes' rate defaults are 10 Hz."""
+    import dataclasses
+
+    import numpy as np
+
+    from robossm_ros.bench.runtime import random_episodes
+    from robossm_ros.data import contract
+    from robossm_ros.data.cli import synthetic_episode
+    from robossm_ros.nodes import params
+
+    slow = dataclasses.replace(load_contract(), control_rate_hz=10.0)
+    monkeypatch.setattr(contract, "_load_cached", lambda spec_dir: slow)
+    assert load_contract().period_ns == 100_000_000
+    for ep in (synthetic_episode(steps=3, image_size=8), random_episodes(1, 3, 8)[0]):
+        assert np.all(np.diff(ep.stamps_ns) == 100_000_000)
+    rate = {p.name: p.default for p in params.parameters.__wrapped__()}["control_rate_hz"]
+    assert rate == 10.0

@@ -8,8 +8,10 @@ from safetensors.torch import load_file, save_file
 
 from robossm_ros.data.episode import Episode
 from robossm_ros.models import (CheckpointError, ICRTConfig, ICRTPolicy, RoboSSMConfig, RoboSSMPolicy,
-                                checkpoint_digest, load_policy, read_checkpoint_info, save_policy)
+                                checkpoint_digest, checkpoint_image_size, load_policy, read_checkpoint_info,
+                                save_policy)
 from robossm_ros.models.checkpoint import CONFIG_FILE, FORMAT_VERSION, WEIGHTS_FILE
+from robossm_ros.models.icrt import _TINY_ENCODER
 
 
 def episode(T, seed=0, size=32):
@@ -177,3 +179,15 @@ def test_unknown_pretrained_name_lists_the_shipped_ones():
     with pytest.raises(CheckpointError, match=r"pretrained:nope: no such shipped checkpoint; shipped: \["):
         load_policy("pretrained:nope")
     assert isinstance(pretrained_names(), list)
+
+
+def test_the_image_size_a_checkpoint_takes_is_read_from_its_config(tmp_path):
+    cfg = ICRTConfig.from_name("tiny", encoder={**_TINY_ENCODER, "image_size": 48})
+    save_policy(ICRTPolicy(cfg), tmp_path / "ckpt48")
+    assert checkpoint_image_size(tmp_path / "ckpt48") == 48
+    assert checkpoint_image_size("pretrained:robossm_libero_object") == 64
+    meta = json.loads((tmp_path / "ckpt48" / CONFIG_FILE).read_text())
+    del meta["config"]["encoder"]["image_size"]
+    (tmp_path / "ckpt48" / CONFIG_FILE).write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"config.json: key 'config.encoder.image_size': missing"):
+        checkpoint_image_size(tmp_path / "ckpt48")

@@ -1,4 +1,4 @@
-"""In-test rclpy node on its own Context, spun in a thread (shutdown order from shared/ROS.md)."""
+"""In-test rclpy node on its own Context, spun in a thread; closed executor first, then the context, then the node."""
 from __future__ import annotations
 
 import threading

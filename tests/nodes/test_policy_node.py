@@ -18,6 +18,39 @@ from robossm_ros.ros.launcher import Launcher, resolve_executable
 pytestmark = pytest.mark.ros
 
 
+def test_the_node_takes_the_checkpoint_s_image_size_without_a_parameter(tmp_path):
+    """A 40 px checkpoint and no parameter naming a size: configure fits every camera to 40x40."""
+    import rclpy
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.parameter import Parameter
+
+    from robossm_ros.models.checkpoint import save_policy
+    from robossm_ros.models.icrt import _TINY_ENCODER, ICRTConfig, ICRTPolicy
+    from robossm_ros.nodes.discovery import default_local_discovery
+    from robossm_ros.nodes.params import parameters
+    from robossm_ros.nodes.policy_node import PolicyNode
+    from robossm_ros.ros.launcher import DomainLease
+
+    ckpt = save_policy(ICRTPolicy(ICRTConfig.from_name("tiny", encoder={**_TINY_ENCODER, "image_size": 40})),
+                       tmp_path / "ckpt40")
+    assert not [p.name for p in parameters() if "size" in p.name]
+    ctx = rclpy.Context()
+    default_local_discovery()
+    with DomainLease() as lease:
+        rclpy.init(context=ctx, domain_id=lease.domain_id)
+        try:
+            node = PolicyNode(context=ctx, parameter_overrides=[Parameter("checkpoint", value=str(ckpt)),
+                                                                Parameter("autostart", value=False)])
+            try:
+                assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.configure_error
+                assert node.image_hw == (40, 40)
+                assert {fit.out_hw for fit in node._fits.values()} == {(40, 40)}
+            finally:
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
+
+
 def _diag(store):
     return store[-1] if store else {}
 

@@ -16,7 +16,7 @@ from robossm_ros.models.checkpoint import load_policy
 from robossm_ros.models.normalization import STD_FLOOR
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import collate
-from robossm_ros.train.trainer import Trainer
+from robossm_ros.train.trainer import Trainer, recorded_config
 
 
 def _cfg(bags, out, **kw):
@@ -37,8 +37,21 @@ def test_train_writes_checkpoint_log_and_config(demo_bags, tmp_path):
     assert log[0].startswith("epoch,step,train_loss") and len(log) == 3
     info = json.loads((run / "last" / "config.json").read_text())
     assert info["extra"]["train_prompt_demos"] == 1 and info["normalization"] is not None
+    recorded = info["extra"]["train_config"]  # no path of this machine: relative to the run directory
+    assert recorded["out"] == "." and recorded["bags"] == [os.path.relpath(demo_bags.resolve(), run.resolve())]
     assert (run / "last" / "optimizer.safetensors").is_file()
     assert all(torch.isfinite(v).all() for v in _weights(run / "last").values())
+
+
+def test_checkpoints_record_paths_relative_to_the_run_directory():
+    cfg = TrainConfig(bags=["/data/demos/libero_object", "/data/more"], out="/data/runs/robossm", size="tiny",
+                      cache_dir="/data/runs/cache", encoder_from="pretrained:robossm_libero_object")
+    recorded = recorded_config(cfg)
+    assert recorded["out"] == "." and recorded["bags"] == ["../../demos/libero_object", "../../more"]
+    assert recorded["cache_dir"] == "../cache" and recorded["encoder_from"] == "pretrained:robossm_libero_object"
+    assert recorded_config(TrainConfig(out="/data/runs/r", size="tiny"))["cache_dir"] == ""  # unset stays unset
+    assert {k: v for k, v in recorded.items() if k not in ("out", "bags", "cache_dir")} == \
+        {k: v for k, v in dataclasses.asdict(cfg).items() if k not in ("out", "bags", "cache_dir")}
 
 
 def test_resume_equals_uninterrupted(demo_bags, tmp_path):
