@@ -60,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         # a bad bag or checkpoint given on the command line, wherever a group lets it escape (e.g. the
         # training cache): one line naming the file, not a traceback
-        from robossm_ros.data.bag_format import BagError
-        from robossm_ros.models.checkpoint import CheckpointError
+        from robossm_ros.data.bag_format import BagError  # deferred: needed only on an error; imports rosbags
+        from robossm_ros.models.checkpoint import CheckpointError  # deferred: needed only on an error; imports torch
 
         if not isinstance(exc, (BagError, CheckpointError)):
             raise

@@ -8,6 +8,7 @@ watcher on ``$ROBOSSM_PARENT_PID`` (:func:`die_with_parent_from_env`, started by
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import threading
@@ -60,8 +61,6 @@ def pdeathsig_preexec(sig: int = signal.SIGTERM):
     global _prctl
     if _prctl is None:
         try:
-            import ctypes
-
             _prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not after the fork
         except (OSError, AttributeError):
             _prctl = False

@@ -13,6 +13,8 @@ import argparse
 
 import torch
 
+from robossm_ros.bench import prefill, ros_latency, runtime, scan, train
+
 
 def _int_list(text: str) -> list[int]:
     try:
@@ -37,7 +39,6 @@ def _threads(args) -> None:
 
 
 def _runtime(args) -> int:
-    from robossm_ros.bench import runtime
     _threads(args)
     runtime.run(args.prompt_demos, steps=args.steps, demo_len=args.demo_len, preset=args.preset,
                 compile=args.compile, image_size=args.image_size, json_path=args.json, seed=args.seed)
@@ -45,7 +46,6 @@ def _runtime(args) -> int:
 
 
 def _scan(args) -> int:
-    from robossm_ros.bench import scan
     _threads(args)
     scan.run(infer_steps=args.infer_steps, train_steps=args.train_steps, train_batch=args.train_batch,
              d_inner=args.d_inner, d_state=args.d_state, json_path=args.json, compile=args.compile)
@@ -53,7 +53,6 @@ def _scan(args) -> int:
 
 
 def _train(args) -> int:
-    from robossm_ros.bench import train
     train.run(models=args.models, configs=args.configs, threads=args.threads, reps=args.reps,
               baseline_reps=args.baseline_reps, demo_len=args.demo_len, bags=args.bags, json_path=args.json,
               end_to_end_fused=args.end_to_end_fused)
@@ -61,16 +60,14 @@ def _train(args) -> int:
 
 
 def _prefill(args) -> int:
-    from robossm_ros.bench import prefill
     prefill.run(checkpoint=args.checkpoint, paths=args.paths, demos=args.demos, demo_len=args.demo_len,
                 reps=args.reps, threads=args.threads, cold_numba=args.cold_numba, json_path=args.json)
     return 0
 
 
 def _roofline(args) -> int:
-    from robossm_ros.bench.runtime import measure_matmul_peak
     _threads(args)
-    peaks = measure_matmul_peak()
+    peaks = runtime.measure_matmul_peak()
     for shape, gflops in peaks.items():
         print(f"sgemm {shape}: {gflops:.0f} GFLOP/s")
     print(f"peak: {max(peaks.values()):.0f} GFLOP/s with {torch.get_num_threads()} thread(s)")
@@ -136,8 +133,4 @@ def register(parser: argparse.ArgumentParser) -> None:
     r.add_argument("--threads", type=_positive)
     r.set_defaults(func=_roofline)
 
-    try:  # the serving benchmark of issue 5 lives in its own module (ROS-free at import)
-        from robossm_ros.bench import ros_latency
-    except ModuleNotFoundError:
-        return
     ros_latency.register(sub.add_parser("ros", help="prompt prefill from bags and DDS observation-to-action latency"))

@@ -25,11 +25,11 @@ PATHS = {"blockwise": ("blockwise", False), "blockwise+compile": ("blockwise", T
 
 
 def _child(checkpoint: str, path: str, demos: int, demo_len: int, reps: int, threads: int) -> dict:
-    t0 = time.perf_counter()
-    import torch
+    t0 = time.perf_counter()  # load_s: a fresh process's start-up, its imports included
+    import torch  # deferred: counted in load_s
 
-    from robossm_ros.data.cli import synthetic_episode
-    from robossm_ros.models.checkpoint import load_policy
+    from robossm_ros.data.cli import synthetic_episode  # deferred: counted in load_s
+    from robossm_ros.models.checkpoint import load_policy  # deferred: counted in load_s
 
     torch.set_num_threads(threads)
     policy = load_policy(checkpoint)

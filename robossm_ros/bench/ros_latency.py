@@ -17,10 +17,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
+import torch
+
+from robossm_ros.data.bag_discovery import find_bags, read_episodes
+from robossm_ros.data.bag_read import read_episode
+from robossm_ros.eval.rollout import policy_obs
+from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info
+from robossm_ros.nodes.camera import CameraFit
+from robossm_ros.ros.launcher import Launcher
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -61,13 +72,8 @@ def register(parser: argparse.ArgumentParser) -> None:
 def bench_prefill(checkpoint: str, bags: list[str], counts: list[int], repeat: int, device: str,
                   compile: bool = False, threads: int = 1) -> dict:
     """Prefill seconds per prompt size (and bag read seconds)."""
-    import torch
-
     if threads > 0:
         torch.set_num_threads(threads)
-    from robossm_ros.data.bag_discovery import find_bags, read_episodes
-    from robossm_ros.models.checkpoint import load_policy
-
     policy = load_policy(checkpoint, device=device)
     if compile:
         policy.set_runtime(compile=True)
@@ -104,15 +110,6 @@ def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, ste
     processes run on its core and the step starts with cold caches (measured 4.6-4.8 ms paced at
     20 Hz vs 2.9-3.1 ms back to back, on a loaded 2-core host).
     """
-    import time
-
-    import numpy as np
-    import torch
-
-    from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.eval.rollout import policy_obs
-    from robossm_ros.models.checkpoint import load_policy
-
     torch.set_num_threads(1)
     policy = load_policy(checkpoint)
     if compile_step:
@@ -151,13 +148,8 @@ def bench_conversion(bags: list[str], camera_hw: tuple[int, int], image_size: in
                      frames: int = 200) -> dict:
     """Per-frame cost (ms, median and p99) of turning one robot camera frame into the checkpoint's image,
     in this process, exactly as policy_node does (convert.camera_msg_to_array)."""
-    import numpy as np
-
-    from robossm_ros.data.bag_discovery import find_bags
-    from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.nodes import convert
-    from robossm_ros.nodes.camera import CameraFit
-    from robossm_ros.ros.latency_probe import camera_messages
+    from robossm_ros.nodes import convert  # deferred: imports the ROS message packages
+    from robossm_ros.ros.latency_probe import camera_messages  # deferred: imports rclpy
 
     ep = read_episode(str(find_bags(bags)[0]))
     fit = CameraFit((image_size, image_size))
@@ -182,14 +174,7 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
                   camera_reliable: bool = True) -> dict:
     """Latency and rate against a policy_node process in ``mode`` (with ``camera``: robot-sized frames
     in ``camera_format``)."""
-    import os
-
-    import numpy as np
-
-    from robossm_ros.data.bag_discovery import find_bags
-    from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.ros.latency_probe import probe
-    from robossm_ros.ros.launcher import Launcher
+    from robossm_ros.ros.latency_probe import probe  # deferred: imports rclpy
 
     paths = [str(Path(p).resolve()) for p in find_bags(bags)]
     ep = read_episode(paths[0])
@@ -229,8 +214,6 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
-
     # the figures depend on what else runs: record the load next to them
     result: dict = {"checkpoint": args.checkpoint, "bags": args.bags, "cpus": os.cpu_count(),
                     "load_avg_at_start": [round(x, 2) for x in os.getloadavg()]}
@@ -249,8 +232,6 @@ def run(args: argparse.Namespace) -> int:
         camera = parse_camera(args.camera) if args.camera else None
         runs = [(None, "")] if camera is None else [(camera, f) for f in args.camera_formats]
         if camera is not None:
-            from robossm_ros.models.checkpoint import read_checkpoint_info
-
             size = int(read_checkpoint_info(args.checkpoint)["config"]["encoder"]["image_size"])
             conv = bench_conversion(args.bags, camera, size, args.camera_formats, args.conversion_frames)
             result["conversion"] = {"camera": args.camera, "image_size": size, **conv}

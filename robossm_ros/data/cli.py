@@ -132,7 +132,7 @@ def cmd_inspect(args) -> int:
 
 def cmd_play(args) -> int:
     try:
-        player = importlib.import_module("robossm_ros.nodes.bag_player")
+        player = importlib.import_module("robossm_ros.nodes.bag_player")  # deferred: imports rclpy
     except ImportError as exc:  # module not written yet, or rclpy / its RMW missing
         print(f"error: `robossm bags play` needs robossm_ros.nodes.bag_player and ROS 2 (rclpy), "
               f"which could not be imported: {exc}", file=sys.stderr)

@@ -37,11 +37,11 @@ def trajectory_features(policy, prompt: list[Episode], rollout: dict[str, np.nda
 
 def tsne_plot(features: np.ndarray, segment: np.ndarray, path: str | Path, title: str, seed: int = 0) -> Path:
     """2-D t-SNE of the features; prompt demos in blues, the rollout in red, time as marker alpha."""
-    import matplotlib
+    import matplotlib  # deferred: slow to import, and only the plots need it
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from sklearn.manifold import TSNE
+    import matplotlib.pyplot as plt  # deferred: after the back-end is chosen
+    from sklearn.manifold import TSNE  # deferred: optional (only --tsne needs scikit-learn) and slow to import
 
     xy = TSNE(n_components=2, perplexity=min(30.0, max(5.0, len(features) / 20)), random_state=seed,
               init="pca").fit_transform(features)

@@ -31,14 +31,17 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from robossm_ros.data.bag_read import read_episode
 from robossm_ros.eval.protocol import _seed
+from robossm_ros.eval.runner import bags_by_task
+from robossm_ros.eval.swap import scene_groups, scene_of, swap_pairs
+from robossm_ros.models.checkpoint import checkpoint_digest, load_policy
 
 
 def query_l1(policy, prompt: list, query) -> float:
     """Mean |predicted - recorded| action of ``query`` after ``prompt``, in normalised action units."""
-    import torch
-
     state = policy.prefill(prompt) if prompt else policy.initial_state()
     pred = torch.from_numpy(policy.predict_actions(query, state))
     target = torch.from_numpy(np.asarray(query.actions, np.float64))
@@ -93,10 +96,6 @@ def offline_sweep(checkpoints: list[tuple[str, str]], bag_root: str | Path, task
     Raises:
         ValueError: a task with no bags, fewer than ``queries`` + N bags, or fewer than two tasks.
     """
-    from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.eval.runner import bags_by_task
-    from robossm_ros.models.checkpoint import checkpoint_digest, load_policy
-
     if other_prompt not in ("task", "scene"):
         raise ValueError(f"other_prompt must be 'task' or 'scene', got {other_prompt!r}")
     index = bags_by_task(bag_root)
@@ -177,8 +176,6 @@ def _span(inits: list[int] | None) -> str:
 
 def _scene_partners(tasks: list[str], index: dict, skip_missing: bool, quiet: bool) -> tuple[list[str], dict]:
     """The tasks kept for the same-scene control and each one's other task (swap.swap_pairs' rule)."""
-    from robossm_ros.eval.swap import scene_groups, scene_of, swap_pairs
-
     kept = [t for t in tasks if t in index]
     missing = [t for t in tasks if t not in index]
     if missing and not skip_missing:
@@ -223,10 +220,10 @@ def summarize(rows: list[dict]) -> list[dict]:
 
 
 def plot(summary: list[dict], path: Path, title: str) -> None:
-    import matplotlib
+    import matplotlib  # deferred: slow to import, and only the plots need it
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: after the back-end is chosen
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     for i, model in enumerate(sorted({s["model"] for s in summary})):

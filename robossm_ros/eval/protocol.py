@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robossm_ros.jsonl import append_jsonl, read_jsonl
+
 
 @dataclass(frozen=True)
 class Point:
@@ -87,8 +89,6 @@ class ResultsFile:
     """
 
     def __init__(self, path: str | Path):
-        from robossm_ros.jsonl import read_jsonl
-
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # a line cut short by an interrupted write is ignored (with a note): that episode is simply redone
@@ -99,8 +99,6 @@ class ResultsFile:
         return (point.key(), episode) in self.done
 
     def append(self, point: Point, episode: int, outcome: dict, extra: dict) -> None:
-        from robossm_ros.jsonl import append_jsonl
-
         row = {"point": point.key(), "episode": episode, **point.fields(), **outcome, **extra}
         append_jsonl(self.path, row)
         self.rows.append(row)

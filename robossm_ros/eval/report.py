@@ -51,10 +51,10 @@ def write_csv(summary: list[dict], path: Path) -> None:
 
 def plot(summary: list[dict], x: str, title: str, path: Path) -> None:
     """A line plot per model over x (bars when x is the model label), mean +- std over seeds."""
-    import matplotlib
+    import matplotlib  # deferred: slow to import, and only the plots need it
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: after the back-end is chosen
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     if x == "label":

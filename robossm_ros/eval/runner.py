@@ -13,10 +13,21 @@ import os
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
+from robossm_ros.data.bag_discovery import find_bags
+from robossm_ros.data.bag_read import read_episode
+from robossm_ros.data.bag_summary import summarize_bag
+from robossm_ros.eval.latent import trajectory_features, tsne_plot
 from robossm_ros.eval.protocol import Point, ResultsFile, select_init_states, select_prompt
 from robossm_ros.eval.rollout import run_episode
+from robossm_ros.eval.video import write_video
+from robossm_ros.models.checkpoint import checkpoint_digest, load_policy, read_checkpoint_info
+from robossm_ros.models.language import embed
+from robossm_ros.sim.libero_env import LiberoEnv
+from robossm_ros.sim.scene_tasks import parse_scene_task, target_of
+from robossm_ros.workers import die_with_parent
 
 _W: dict = {}  # per-worker caches
 ROUND = 5  # episodes per point per round of the job order (see evaluate)
@@ -25,9 +36,6 @@ ROUND = 5  # episodes per point per round of the job order (see evaluate)
 def bags_by_task(bag_root: str | Path) -> dict[str, tuple[list[Path], dict[Path, int]]]:
     """Every bag under ``bag_root`` by task (its demo_info's, else its directory's name): the task's
     bags (sorted) and the init state each came from (-1 when unknown). One pass over the bags."""
-    from robossm_ros.data.bag_discovery import find_bags
-    from robossm_ros.data.bag_summary import summarize_bag
-
     out: dict[str, tuple[list[Path], dict[Path, int]]] = {}
     for bag in find_bags(bag_root):
         info = summarize_bag(bag).info
@@ -55,15 +63,11 @@ def in_rounds(jobs: list[tuple], points: list[Point], round_size: int | None = N
 
 @functools.lru_cache(maxsize=4096)
 def _init_of_bag(path: str) -> int:
-    from robossm_ros.data.bag_summary import summarize_bag
-
     info = summarize_bag(path).info
     return int(info.init_state_index) if info else -1
 
 
 def _policy(checkpoint: str, device: str):
-    from robossm_ros.models.checkpoint import load_policy
-
     key = ("policy", checkpoint)
     if key not in _W:
         _W[key] = load_policy(checkpoint, device=device)
@@ -71,8 +75,6 @@ def _policy(checkpoint: str, device: str):
 
 
 def _env(suite: str, task: str, image_size: int, max_steps: int | None):
-    from robossm_ros.sim.libero_env import LiberoEnv
-
     key = ("env", suite, task, image_size, max_steps)
     if key not in _W:
         for k in [k for k in _W if k[0] == "env"]:  # one simulator per worker: memory
@@ -82,34 +84,24 @@ def _env(suite: str, task: str, image_size: int, max_steps: int | None):
 
 
 def _prompt_state(point: Point, prompt_bags: list[str], device: str):
-    from robossm_ros.data.bag_read import read_episode
-
     key = ("prompt", point.key())
     if key not in _W:
         policy = _policy(point.checkpoint, device)
         episodes = [read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
         language = None
         if policy.config.use_language:  # the `w/ lang` and MTL variants: the prompt task's instruction
-            from robossm_ros.models.language import embed
-
             language = embed([language_of(point.suite, point.prompt_task or point.task)])[0]
         _W[key] = policy.prefill(episodes, gamma=point.gamma, time_dilation=point.dilation, language=language)
     return _W[key]
 
 
 def language_of(suite: str, task: str) -> str:
-    from robossm_ros.sim.libero_env import LiberoEnv
-
     return LiberoEnv(suite, task, cameras=False).language  # builds no simulator
 
 
 def _init_worker(threads: int, parent_pid: int | None = None) -> None:
-    import torch
-
     torch.set_num_threads(threads)
     if parent_pid is not None:  # a pool worker: end with the evaluation that started it
-        from robossm_ros.workers import die_with_parent
-
         die_with_parent(parent_pid)
 
 
@@ -124,8 +116,6 @@ def _job(args) -> tuple[int, dict]:
                           frames=frames, trace=trace)
     stem = f"{point.model}_{_task_stem(point.task)}_n{point.prompt_demos}_a{point.dilation}_g{point.gamma}_s{point.seed}_e{episode}"
     if frames:
-        from robossm_ros.eval.video import write_video
-
         outcome["video"] = str(write_video(Path(media["dir"]) / "videos" / f"{stem}.gif", frames))
     if trace:
         outcome["tsne"] = str(_tsne(policy, point, prompt_bags, trace, Path(media["dir"]) / "tsne" / f"{stem}.png"))
@@ -135,8 +125,6 @@ def _job(args) -> tuple[int, dict]:
 def _task_stem(task: str) -> str:
     """A file-name stem of a task: its first 40 characters, or for a scene task (whose first 40
     characters several tasks share) the scene and the item, e.g. ``KETCHUP_milk``."""
-    from robossm_ros.sim.scene_tasks import parse_scene_task
-
     derived = parse_scene_task(task)
     if derived is None:
         return task[:40]
@@ -145,15 +133,10 @@ def _task_stem(task: str) -> str:
 
 
 def _tsne(policy, point: Point, prompt_bags: list[str], trace: list[dict], path: Path) -> Path:
-    from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.eval.latent import trajectory_features, tsne_plot
-
     prompt = [read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
     rollout = {k: np.stack([o[k] for o in trace]) for k in ("agentview", "wrist", "proprio")}
     language = None
     if policy.config.use_language:
-        from robossm_ros.models.language import embed
-
         language = embed([language_of(point.suite, point.prompt_task or point.task)])[0]
     feats, seg = trajectory_features(policy, prompt, rollout, language)
     return tsne_plot(feats, seg, path, f"{point.model}: {point.task} (N_test={point.prompt_demos})")
@@ -162,8 +145,6 @@ def _tsne(policy, point: Point, prompt_bags: list[str], trace: list[dict], path:
 def plan_jobs(points: list[Point], bag_root: str | Path, episodes: int) -> list[tuple[Point, int, int, list[str]]]:
     """The episodes of the test-task protocol: ``(point, episode, init state, prompt bags)`` for each
     point's ``episodes`` episodes (see :mod:`robossm_ros.eval.protocol`)."""
-    from robossm_ros.sim.libero_env import LiberoEnv
-
     index = bags_by_task(bag_root)
     jobs = []
     for point in points:
@@ -198,9 +179,6 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
     Returns:
         the results file with every episode of every point.
     """
-    from robossm_ros.eval.swap import target_of
-    from robossm_ros.models.checkpoint import checkpoint_digest, read_checkpoint_info
-
     if threads is not None and threads < 1:
         raise ValueError(f"--threads must be at least 1, got {threads}")
     res = ResultsFile(results)

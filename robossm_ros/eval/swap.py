@@ -31,27 +31,17 @@ from typing import Callable
 import numpy as np
 
 from robossm_ros.eval.protocol import Point, _seed, select_prompt
+from robossm_ros.eval.runner import bags_by_task
+from robossm_ros.sim.libero_env import LiberoEnv
+from robossm_ros.sim.scene_tasks import parse_scene_task
 
 RIGHT, WRONG = "right", "wrong"
 
 
 def scene_of(task: str) -> str:
     """The LIBERO task whose scene (and init states) ``task`` uses: a scene task's base, else itself."""
-    from robossm_ros.sim.scene_tasks import parse_scene_task
-
     derived = parse_scene_task(task)
     return derived.base_task if derived is not None else task
-
-
-def target_of(task: str) -> str | None:
-    """The object a LIBERO-Object style task puts in the basket (``milk_1``), None for other names."""
-    from robossm_ros.sim.scene_tasks import parse_scene_task
-
-    derived = parse_scene_task(task)
-    if derived is not None:
-        return derived.target
-    m = re.fullmatch(r"pick_up_the_(?P<obj>[a-z_]+?)_and_place_it_in_the_basket", task)
-    return f"{m.group('obj')}_1" if m else None
 
 
 def scene_groups(tasks: list[str]) -> dict[str, list[str]]:
@@ -128,8 +118,6 @@ def free_init_states(n_init: int, used: set[int], init_range: list[int] | None =
 
 
 def _n_init_states(suite: str, task: str) -> int:
-    from robossm_ros.sim.libero_env import LiberoEnv
-
     return LiberoEnv(suite, task, cameras=False).n_init_states  # builds no simulator
 
 
@@ -176,8 +164,6 @@ def plan_swap(points: list[Point], bag_root: str | Path | dict, episodes: int, i
         ValueError: a prompt task of another scene, too few bags for a prompt, or too few free
             init states.
     """
-    from robossm_ros.eval.runner import bags_by_task
-
     index = bag_root if isinstance(bag_root, dict) else bags_by_task(bag_root)
     n_init_states = n_init_states or _n_init_states
     partner = {p.task: p.prompt_task for p in points if p.prompt_task and p.prompt_task != p.task}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 
 
@@ -13,8 +14,6 @@ def write_video(path: str | Path, frames: list[np.ndarray], fps: float = 20.0) -
     Raises:
         ValueError: no frames, or frames of different shapes.
     """
-    import imageio.v3 as iio
-
     if not frames:
         raise ValueError(f"{path}: no frames to write")
     shape = frames[0].shape

@@ -12,11 +12,13 @@ import sys
 import time
 from pathlib import Path
 
+from robossm_ros.resources import data_root
+from robossm_ros.sim import suites
+from robossm_ros.sim.demos import GenerateConfig, expert_rates, format_generate_table, format_rates_table, generate
+
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Add the ``demos`` subcommands to the group's parser (see robossm_ros/cli.py)."""
-    from robossm_ros.resources import data_root
-
     sub = parser.add_subparsers(dest="demos_cmd", metavar="{generate,rates,suites}")
 
     g = sub.add_parser("generate",
@@ -56,8 +58,6 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _generate(args) -> int:
-    from robossm_ros.sim.demos import GenerateConfig, format_generate_table, generate
-
     try:
         cfg = GenerateConfig(suite=args.suite, out=args.out, per_task=args.per_task,
                              tasks=args.tasks, split=args.split, workers=args.workers,
@@ -88,9 +88,6 @@ def _generate(args) -> int:
 
 
 def _rates(args) -> int:
-    from robossm_ros.sim import suites
-    from robossm_ros.sim.demos import expert_rates, format_rates_table
-
     try:
         tasks = args.tasks or suites.list_tasks(args.suite, args.split)
         unknown = [t for t in tasks if t not in suites.list_tasks(args.suite)]
@@ -112,8 +109,6 @@ def _rates(args) -> int:
 
 
 def _suites(args) -> int:
-    from robossm_ros.sim import suites
-
     names = [args.suite] if args.suite else suites.suite_names()
     for name in names:
         try:

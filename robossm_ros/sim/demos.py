@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 import zlib
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -28,10 +29,13 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from tqdm import tqdm
 
+from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.episode import CONTROL_RATE_HZ, Episode, EpisodeInfo, ObjectPoses
 from robossm_ros.sim import suites as _suites
-from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE  # cheap: libero loads on first env
+from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE, LiberoEnv  # cheap: libero loads on first env
+from robossm_ros.workers import die_with_parent
 
 STEP_NS = int(round(1e9 / CONTROL_RATE_HZ))  # 50 ms at 20 Hz
 
@@ -72,9 +76,6 @@ def clean_stale_temporaries(out: str | Path, suite: str, tasks: list[str],
     """Remove what killed runs left in the tasks' directories: ``.demo_*.tmp-*`` directories and
     ``.expert_failures.json.tmp-*`` files last modified more than ``older_than_s`` ago (a concurrent
     run's fresh temporaries are left alone). Returns the removed paths."""
-    import shutil
-    import time
-
     removed = []
     now = time.time()
     for task in tasks:
@@ -201,8 +202,6 @@ _ENV = None  # this process's simulator, reused across jobs of the same task
 
 def _env_for(suite: str, task: str, image_size: int, cameras: bool):
     global _ENV
-    from robossm_ros.sim.libero_env import LiberoEnv
-
     key = (suite, task, image_size, cameras)
     if _ENV is not None and _ENV[0] == key:
         return _ENV[1]
@@ -234,7 +233,7 @@ def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_s
     Runs in a worker process (or inline). ``writer(path, episode)`` defaults to
     ``robossm_ros.data.bag_write.write_episode``.
     """
-    from robossm_ros.sim.experts import expert_for, run_expert
+    from robossm_ros.sim.experts import expert_for, run_expert  # deferred: the experts import mujoco
 
     t0 = time.perf_counter()
     env = _env_for(suite, task, image_size, cameras and out is not None)
@@ -250,7 +249,7 @@ def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_s
             result.success, result.note = False, str(exc)
         else:
             if writer is None:
-                from robossm_ros.data.bag_write import write_episode as writer
+                writer = write_episode
             path = demo_path(out, suite, task, init_state_index)
             try:
                 writer(path, episode)
@@ -359,8 +358,6 @@ class _Runner:
         self.pool = None
         if workers > 1:
             os.environ.setdefault("MUJOCO_GL", "egl")  # inherited by spawned workers
-            from robossm_ros.workers import die_with_parent
-
             self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
                                             initializer=die_with_parent, initargs=(os.getpid(),))
         self.workers = workers
@@ -383,8 +380,6 @@ class _Runner:
 
 
 def _progress(total: int, desc: str, enabled: bool):
-    from tqdm import tqdm
-
     return tqdm(total=total, desc=desc, unit="demo", disable=not enabled, dynamic_ncols=True)
 
 
@@ -481,8 +476,6 @@ def expert_rates(suite: str, tasks: list[str] | None = None, init_states: int = 
     stats = {t: TaskStats(t) for t in tasks}
     jobs = [(t, i) for t in tasks for i in range(init_states)]
     runner = _Runner(workers)
-    from tqdm import tqdm
-
     bar = tqdm(total=len(jobs), desc=f"expert {suite}", unit="ep", disable=not progress,
                dynamic_ncols=True)
     flight: dict[Future, str] = {}

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from robossm_ros.data.episode import ACTION_DIM
+from robossm_ros.sim import suites as _suites
 from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
 
 # LIBERO's camera names for the project's two cameras ("agentview", "wrist").
@@ -47,7 +48,7 @@ def libero_task(benchmark_name: str, task_name: str):
     Raises:
         KeyError: the benchmark or the task name is unknown (lists what exists).
     """
-    from libero.libero import benchmark
+    from libero.libero import benchmark  # deferred: LIBERO (robosuite, mujoco) only when a task is looked up
 
     known = benchmark.get_benchmark_dict()
     if benchmark_name.lower() not in known:
@@ -94,8 +95,6 @@ class LiberoEnv:
 
     def __init__(self, suite: str, task_name: str, image_size: int = 64, cameras: bool = True,
                  seed: int = 0, settle_steps: int = 20, max_steps: int | None = None):
-        from robossm_ros.sim import suites as _suites
-
         if not isinstance(image_size, (int, np.integer)) or not 8 <= image_size <= 1024:
             raise ValueError(f"image_size must be an int in [8, 1024], got {image_size!r}")
         if settle_steps < 0:
@@ -179,8 +178,8 @@ class LiberoEnv:
         os.environ.setdefault("MUJOCO_GL", "egl")
         if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-        from libero.libero import get_libero_path
-        from libero.libero.envs.env_wrapper import ControlEnv
+        from libero.libero import get_libero_path  # deferred: LIBERO only when an env is built, after MUJOCO_GL
+        from libero.libero.envs.env_wrapper import ControlEnv  # deferred: imports robosuite and mujoco
 
         bddl = os.path.join(get_libero_path("bddl_files"), self._task.problem_folder,
                             self._task.bddl_file)

@@ -77,6 +77,15 @@ def parse_scene_task(name: str) -> SceneTask | None:
                      language=f"pick up the {item.replace('_', ' ')} and place it in the basket")
 
 
+def target_of(task: str) -> str | None:
+    """The object a LIBERO-Object style task puts in the basket (``milk_1``), None for other names."""
+    derived = parse_scene_task(task)
+    if derived is not None:
+        return derived.target
+    m = re.fullmatch(r"pick_up_the_(?P<obj>[a-z_]+?)_and_place_it_in_the_basket", task)
+    return f"{m.group('obj')}_1" if m else None
+
+
 def _section(text: str, head: str) -> tuple[int, int]:
     """Start and end offsets of the balanced ``(<head> ...)`` form in a BDDL text."""
     start = text.find(f"({head}")

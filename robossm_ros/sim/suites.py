@@ -6,11 +6,15 @@ its episode limit, its tasks per split, how an episode is scored.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
+
+from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
 
 SUITES_FILE = Path(__file__).with_name("suites.yaml")
 SPLITS = ("train", "test", "all")
@@ -255,8 +259,6 @@ def episode_score(goal_progress: list[bool], partial_credit: bool, success: bool
 
 def _shipped_scene_task(benchmark: str, task: str, names: set[str]) -> bool:
     """Whether ``task`` is a scene task of an existing LIBERO task with its BDDL file shipped."""
-    from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
-
     derived = parse_scene_task(task)
     return derived is not None and derived.base_task in names and bddl_path(benchmark, task).is_file()
 
@@ -267,10 +269,7 @@ def validate_against_libero(suites: dict[str, Suite] | None = None) -> None:
     Raises:
         ValueError: naming the suite and the unknown task names.
     """
-    import contextlib
-    import io
-
-    from libero.libero import benchmark
+    from libero.libero import benchmark  # deferred: LIBERO (robosuite, mujoco) only for this check
 
     suites = suites or load_suites()
     for suite in suites.values():

@@ -13,6 +13,7 @@ from robossm_ros.eval import grasp
 from robossm_ros.eval import swap as S
 from robossm_ros.eval.protocol import Point
 from robossm_ros.models import RoboSSMConfig, RoboSSMPolicy, save_policy
+from robossm_ros.sim.scene_tasks import target_of
 
 KETCHUP = "pick_up_the_ketchup_and_place_it_in_the_basket"
 K_MILK = "OBJECT_SCENE_KETCHUP_pick_up_the_milk_and_place_it_in_the_basket"
@@ -103,7 +104,7 @@ def test_grasp_tally_per_label_and_prompt_size_failed_and_all(tmp_path):
 
 def test_swap_pairs_stay_in_their_scene():
     assert S.scene_of(K_MILK) == KETCHUP and S.scene_of(KETCHUP) == KETCHUP
-    assert S.target_of(K_MILK) == "milk_1" and S.target_of(KETCHUP) == "ketchup_1"
+    assert target_of(K_MILK) == "milk_1" and target_of(KETCHUP) == "ketchup_1"
     assert S.per_scene(SUITE_ORDER, 2) == [KETCHUP, K_BBQ, MILK, M_BUTTER]
     # two evaluated tasks of a scene: a mutual pair; all of a scene: cyclic; alone: the scene's next task
     assert S.swap_pairs([KETCHUP, K_BBQ, MILK, M_BUTTER], SUITE_ORDER) == [
@@ -183,7 +184,7 @@ def test_prompt_swap_preset_in_libero(tmp_path):
     assert rows[0]["init_state"] == rows[1]["init_state"]  # the same scene for both prompts
     for r in rows:
         assert r["init_state"] in (3, 4, 6) and r["steps"] == 3 and r["prompt"] in ("right", "wrong")
-        assert r["prompt_inits"] == [0, 1] and r["grasp"]["target"] == S.target_of(r["task"])
+        assert r["prompt_inits"] == [0, 1] and r["grasp"]["target"] == target_of(r["task"])
         assert r["grasp"]["class"] in grasp.CLASSES
     summary = list(csv.DictReader(open(out / "summary.csv")))
     assert list(summary[0]) == ["label", "prompt_demos", "seeds", "episodes", "rate_mean", "rate_std", "per_seed"]
