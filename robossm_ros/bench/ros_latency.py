@@ -17,12 +17,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
 
 from robossm_ros.data.contract import load_contract
+import numpy as np
+import torch
+
+from robossm_ros.data.bag_discovery import find_bags, read_episodes
+from robossm_ros.data.bag_read import read_episode
+from robossm_ros.eval.rollout import policy_obs
+from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy
+from robossm_ros.nodes.camera import CameraFit
+from robossm_ros.ros.launcher import Launcher
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -64,13 +74,8 @@ def register(parser: argparse.ArgumentParser) -> None:
 def bench_prefill(checkpoint: str, bags: list[str], counts: list[int], repeat: int, device: str,
                   compile: bool = False, threads: int = 1) -> dict:
     """Prefill seconds per prompt size (and bag read seconds)."""
-    import torch
-
     if threads > 0:
         torch.set_num_threads(threads)
-    from robossm_ros.data.bag_discovery import find_bags, read_episodes
-    from robossm_ros.models.checkpoint import load_policy
-
     policy = load_policy(checkpoint, device=device)
     if compile:
         policy.set_runtime(compile=True)
@@ -106,15 +111,6 @@ def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, ste
     between); 0 steps back to back. On a loaded machine paced steps are slower: while the process sleeps,
     other processes run on its core and the step starts with cold caches.
     """
-    import time
-
-    import numpy as np
-    import torch
-
-    from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.eval.rollout import policy_obs
-    from robossm_ros.models.checkpoint import load_policy
-
     torch.set_num_threads(1)
     policy = load_policy(checkpoint)
     if compile_step:
@@ -153,13 +149,8 @@ def bench_conversion(bags: list[str], camera_hw: tuple[int, int], image_size: in
                      frames: int = 200) -> dict:
     """Per-frame cost (ms, median and p99) of turning one robot camera frame into the checkpoint's image,
     in this process, exactly as policy_node does (convert.camera_msg_to_array)."""
-    import numpy as np
-
-    from robossm_ros.data.bag_discovery import find_bags
-    from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.nodes import convert
-    from robossm_ros.nodes.camera import CameraFit
-    from robossm_ros.ros.latency_probe import camera_messages
+    from robossm_ros.nodes import convert  # deferred: imports the ROS message packages
+    from robossm_ros.ros.latency_probe import camera_messages  # deferred: imports rclpy
 
     ep = read_episode(str(find_bags(bags)[0]))
     fit = CameraFit((image_size, image_size))
@@ -184,14 +175,7 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
                   camera_reliable: bool = True) -> dict:
     """Latency and rate against a policy_node process in ``mode`` (with ``camera``: robot-sized frames
     in ``camera_format``)."""
-    import os
-
-    import numpy as np
-
-    from robossm_ros.data.bag_discovery import find_bags
-    from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.ros.latency_probe import probe
-    from robossm_ros.ros.launcher import Launcher
+    from robossm_ros.ros.latency_probe import probe  # deferred: imports rclpy
 
     paths = [str(Path(p).resolve()) for p in find_bags(bags)]
     ep = read_episode(paths[0])
@@ -231,8 +215,6 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
-
     # the figures depend on what else runs: record the load next to them
     result: dict = {"checkpoint": args.checkpoint, "bags": args.bags, "cpus": os.cpu_count(),
                     "load_avg_at_start": [round(x, 2) for x in os.getloadavg()]}
@@ -251,8 +233,6 @@ def run(args: argparse.Namespace) -> int:
         camera = parse_camera(args.camera) if args.camera else None
         runs = [(None, "")] if camera is None else [(camera, f) for f in args.camera_formats]
         if camera is not None:
-            from robossm_ros.models.checkpoint import checkpoint_image_size
-
             size = checkpoint_image_size(args.checkpoint)
             conv = bench_conversion(args.bags, camera, size, args.camera_formats, args.conversion_frames)
             result["conversion"] = {"camera": args.camera, "image_size": size, **conv}

@@ -136,7 +136,7 @@ def image_size_for(image_size: int, checkpoint: str) -> int:
         return check_image_size(image_size)
     if not checkpoint:
         return IMAGE_SIZE
-    # torch (robossm_ros.models imports it): only a bridge told a checkpoint pays for loading it
+    # deferred: torch (robossm_ros.models imports it): only a bridge told a checkpoint pays for loading it
     from robossm_ros.models.checkpoint import checkpoint_image_size
 
     return checkpoint_image_size(checkpoint)

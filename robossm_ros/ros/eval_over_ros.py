@@ -163,7 +163,7 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
         RuntimeError: a node died or did not come up (with the tail of its log).
         TimeoutError: an episode did not finish within its time limit.
     """
-    # rclpy: imported when a run starts, so that this module (and the `robossm` CLI) loads without ROS
+    # deferred: rclpy, imported when a run starts, so that this module (and the `robossm` CLI) loads without ROS
     from robossm_ros.ros.orchestrator import Orchestrator
 
     image_size = resolve_image_size(cfg)
