@@ -53,6 +53,12 @@ PRESETS: dict[str, Preset] = {
     "libero_object_ntest_sweep": Preset(
         "libero_object", "prompt_demos", "Fig. 3: N_test sweep at N_train = 2 (LIBERO-Object, unseen tasks)",
         prompt_demos=(1, 2, 4, 8, 16, 32)),
+    "libero_object_ambiguous_ntest_sweep": Preset(
+        "libero_object_ambiguous", "prompt_demos",
+        "N_test sweep at N_train = 2, trained on task-ambiguous scenes (LIBERO-Object, unseen tasks)",
+        prompt_demos=(1, 2, 4, 8, 16, 32),
+        notes="the same two unseen tasks and scenes as libero_object_ntest_sweep; checkpoints trained on "
+              "libero_object_ambiguous, where only the prompt tells the task"),
     "libero_object_ntrain_sweep_ntest8": Preset(
         "libero_object", "label", "Fig. 4: N_train sweep {1,2,4,8} at N_test = 8",
         prompt_demos=(8,), notes="one checkpoint per N_train, labelled e.g. robossm@4"),
