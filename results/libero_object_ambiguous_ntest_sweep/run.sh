@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The unseen tasks (cream cheese, tomato sauce; their scenes never in training) with the task-ambiguous
+# checkpoints (results/libero_object_ambiguous_training/run.sh). Resumable: a rerun skips episodes done.
+# So far run: N_test = 4, 10 episodes per task, seed 0, and the shipped 8-task RoboSSM at N_test = 4,
+# 5 episodes per task, for the first-grasp comparison. The full sweep is the same command with
+# --prompt-demos 1,2,4,8,16,32 --episodes 20 (--seeds 0,1,2 where time allows).
+set -euo pipefail
+D=${ROBOSSM_DATA:-/root/robossm_data}
+robossm demos generate --suite libero_object_ambiguous --split test --per-task 32 --scenes sampled \
+  --out $D/prompts --workers 2 --seed 0
+robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm=$D/runs/amb_robossm/last \
+  --checkpoint icrt=$D/runs/amb_icrt/last --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 \
+  --episodes 10 --seeds 0 --workers 2 --threads 1 --out results/libero_object_ambiguous_ntest_sweep
+robossm eval --preset libero_object_ambiguous_ntest_sweep \
+  --checkpoint robossm_shipped8=pretrained:robossm_libero_object --bags $D/prompts/libero_object_ambiguous \
+  --prompt-demos 4 --episodes 5 --seeds 0 --workers 2 --threads 1 --out results/libero_object_ambiguous_ntest_sweep
+robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
+# offline: same-task vs other-task prompt on the unseen tasks' prompt pool
+robossm eval --offline --suite libero_object_ambiguous --checkpoint robossm=$D/runs/amb_robossm/last \
+  --checkpoint icrt=$D/runs/amb_icrt/last --bags $D/prompts/libero_object_ambiguous \
+  --prompt-demos 1,2,4,8,16 --queries 4 --out results/libero_object_ambiguous_offline
