@@ -19,6 +19,7 @@ _HELP = {
     "tasks": "training tasks (default: the suite's train split, or every task in the bags)",
     "grad_clip": "clip the global gradient norm to this before each step (0 = off)",
     "lr": "peak learning rate of the cosine schedule (paper: 1e-4)",
+    "init_from": "checkpoint whose whole policy starts the run (e.g. an end-to-end phase after a frozen one)",
 }
 
 

@@ -40,6 +40,9 @@ class TrainConfig:
             ``feature_copies`` augmented copies per demo. Checkpoints hold the whole policy either way.
         encoder_from: checkpoint (directory or ``pretrained:NAME``) whose camera CNNs a frozen run uses;
             empty = the run's own initialisation.
+        init_from: checkpoint whose whole policy (every weight, cameras included) starts the run, e.g. an
+            end-to-end phase after a frozen one; the model type and sizes must match. The normalisation
+            statistics are this run's own (from its training episodes). Empty = a fresh initialisation.
         seed: base seed of sampling, augmentation and initialisation.
         cache_dir: training cache location (default: <out>/../cache/<image_size>px).
     """
@@ -70,6 +73,7 @@ class TrainConfig:
     cache_dir: str = ""
     encoder: str = "end_to_end"
     encoder_from: str = ""
+    init_from: str = ""
     feature_copies: int = 4
 
     def __post_init__(self):

@@ -83,6 +83,23 @@ def freeze_cameras(policy, source: str = "") -> None:
         p.requires_grad_(False)
 
 
+def init_policy_from(policy, source: str) -> None:
+    """Load every weight of checkpoint ``source`` into ``policy`` (a run that continues another one).
+
+    Raises:
+        ValueError: the checkpoint is another model type or its weights do not fit (names the checkpoint).
+    """
+    loaded = load_policy(source)
+    theirs, ours = loaded.model_type, policy.model_type
+    if theirs != ours:
+        raise ValueError(f"{source}: a {theirs} checkpoint cannot start a {ours} run")
+    try:
+        policy.load_state_dict(loaded.state_dict())
+    except RuntimeError as exc:  # shapes differ: another size preset, camera set or image size
+        first = str(exc).strip().splitlines()
+        raise ValueError(f"{source}: its weights do not fit this model ({first[1].strip() if len(first) > 1 else first[0]})") from None
+
+
 def recorded_config(cfg: TrainConfig) -> dict:
     """The training config as its checkpoints record it: every path relative to the run directory
     (``out``, recorded as "."), so that a checkpoint copied elsewhere names no directory of the machine
@@ -95,7 +112,8 @@ def recorded_config(cfg: TrainConfig) -> dict:
         return os.path.relpath(Path(path).resolve(), out)
 
     return asdict(cfg) | {"out": ".", "bags": [relative(b) for b in cfg.bags],
-                          "cache_dir": relative(cfg.cache_dir), "encoder_from": relative(cfg.encoder_from)}
+                          "cache_dir": relative(cfg.cache_dir), "encoder_from": relative(cfg.encoder_from),
+                          "init_from": relative(cfg.init_from)}
 
 
 def cosine_lr(step: int, total: int, lr: float, lr_min: float) -> float:
@@ -140,6 +158,8 @@ class Trainer:
         self.device = torch.device(cfg.device)
         make = policy_factory or untrained_policy
         self.policy = make(cfg).to(self.device)
+        if cfg.init_from:
+            init_policy_from(self.policy, cfg.init_from)
         self.policy.set_normalization(self.stats)
         self.features = None
         if cfg.encoder == "frozen":

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from robossm_ros.models.checkpoint import load_policy, save_policy
+from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info, save_policy
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
@@ -91,3 +91,28 @@ def test_frozen_from_an_incompatible_checkpoint_is_a_clear_error(demo_bags, tmp_
     with pytest.raises(ValueError, match="other: its camera CNNs do not fit"):
         Trainer(_cfg(demo_bags, tmp_path / "x", encoder="frozen", encoder_from=str(tmp_path / "other")),
                 quiet=True)
+
+
+def test_an_end_to_end_phase_starts_from_every_weight_of_a_frozen_run(demo_bags, tmp_path):
+    src = _policy(5)
+    save_policy(src, tmp_path / "src")
+    Trainer(_cfg(demo_bags, tmp_path / "frozen", encoder="frozen", encoder_from=str(tmp_path / "src"),
+                 feature_copies=2), quiet=True).run()
+    frozen = load_policy(tmp_path / "frozen" / "last")
+    t = Trainer(_cfg(demo_bags, tmp_path / "e2e", init_from=str(tmp_path / "frozen" / "last")), quiet=True)
+    for k, v in frozen.state_dict().items():  # before a step: the frozen run's policy, weight for weight
+        if not k.startswith("normalizer."):
+            torch.testing.assert_close(t.policy.state_dict()[k], v, rtol=0, atol=0, msg=k)
+    t.run()
+    e2e = load_policy(tmp_path / "e2e" / "last")
+    assert read_checkpoint_info(tmp_path / "e2e" / "last")["extra"]["train_config"]["init_from"] == "../frozen/last"
+    # end to end: the cameras train now
+    assert not torch.equal(e2e.encoder.cameras.state_dict()[next(iter(src.encoder.cameras.state_dict()))],
+                           next(iter(src.encoder.cameras.state_dict().values())))
+
+
+def test_init_from_another_model_type_is_a_clear_error(demo_bags, tmp_path):
+    other = untrained_policy(TrainConfig(model="icrt", size="tiny", image_size=32))
+    save_policy(other, tmp_path / "icrt")
+    with pytest.raises(ValueError, match="icrt: a icrt checkpoint cannot start a robossm run"):
+        Trainer(_cfg(demo_bags, tmp_path / "x", init_from=str(tmp_path / "icrt")), quiet=True)
