@@ -264,7 +264,7 @@ class SequencePolicy(nn.Module):
         lang = None if not self.config.use_language else torch.as_tensor(language, device=p.device)
         return self.encoder.fuse_features(camera_features, p, lang)
 
-    def forward(self, batch: Mapping) -> tuple[torch.Tensor, dict]:
+    def forward(self, batch: Mapping, aux=None) -> tuple[torch.Tensor, dict]:
         """Training loss on every valid step of prompt demos + query demo concatenated in time.
 
         Args:
@@ -272,10 +272,13 @@ class SequencePolicy(nn.Module):
                 (B, T, camera_feat) float camera features, see :meth:`embed_features`); "proprio" (B, T, 9) float; "actions" (B, T, 7)
                 float (raw); "mask" (B, T) bool, False = trailing padding (no loss); "language" (B, 384)
                 float when the policy uses language.
+            aux: a training-only term ``aux(h, batch) -> (loss, metrics)`` on the per-frame embedding h
+                (B, T, d_model), added to the loss (e.g. robossm_ros.train.aux.ObjectPositionHead); None = off.
 
         Returns:
-            (loss, metrics): scalar loss tensor (the config's L1 or MSE on normalised actions); metrics dict of
-            floats: loss, l1, mse (normalised units), valid_steps.
+            (loss, metrics): scalar loss tensor (the config's L1 or MSE on normalised actions, plus ``aux``'s
+            term); metrics dict of floats: loss, l1, mse (normalised units, actions only), valid_steps, and
+            ``aux``'s metrics.
 
         Raises:
             ValueError: naming the field with a wrong shape/dtype, NaN/inf, or a bad mask.
@@ -296,8 +299,13 @@ class SequencePolicy(nn.Module):
         l1 = (err.abs() * m).sum() / n
         mse = (err.square() * m).sum() / n
         loss = l1 if self.config.loss == "l1" else mse
-        return loss, {"loss": float(loss.detach()), "l1": float(l1.detach()), "mse": float(mse.detach()),
-                      "valid_steps": int(batch["mask"].sum())}
+        metrics = {"loss": float(loss.detach()), "l1": float(l1.detach()), "mse": float(mse.detach()),
+                   "valid_steps": int(batch["mask"].sum())}
+        if aux is not None:
+            aux_loss, aux_metrics = aux(h, batch)
+            loss = loss + aux_loss.to(loss.dtype)
+            metrics.update(aux_metrics)
+        return loss, metrics
 
     def encode(self, batch: Mapping) -> torch.Tensor:
         """Per-step latent features: the backbone's output (B, T, d_model) before the action head.

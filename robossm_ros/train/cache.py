@@ -2,7 +2,10 @@
 
 Reading and decoding MCAP for every batch would cost more than the model step, so the bags are
 flattened into four raw arrays (agentview, wrist, proprio, actions) concatenated over all episodes,
-plus an index (``index.json``) of where each episode starts, its task and its source bag. The cache
+plus an index (``index.json``) of where each episode starts, its task and its source bag. Bags that
+record ``/object_poses`` (training-only simulator ground truth) also give ``object_pos``: every frame's
+world position of every object named in any bag (``DemoCache.objects``, NaN where a scene lacks it),
+for an auxiliary loss (robossm_ros/train/aux.py); it is never a policy input. The cache
 is derived data: its fingerprint is the list of (bag, size, mtime) it was built from, and it is
 rebuilt when the bags change. Writing goes to a temporary directory renamed into place, so an
 interrupted build never leaves a half cache behind.
@@ -24,7 +27,7 @@ from robossm_ros.data.contract import load_contract
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.episode import ACTION_DIM, PROPRIO_DIM, Episode, EpisodeInfo
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 ARRAYS = ("agentview", "wrist", "proprio", "actions")
 
 
@@ -69,6 +72,18 @@ class DemoCache:
         dtypes = {"agentview": np.uint8, "wrist": np.uint8, "proprio": np.float32, "actions": np.float32}
         self.arrays = {k: np.memmap(self.root / f"{k}.bin", dtype=dtypes[k], mode="r", shape=shapes[k])
                        for k in ARRAYS}
+        self.objects: tuple[str, ...] = tuple(meta.get("objects", ()))
+        """Names of the objects in ``object_positions`` (axis 1), sorted; empty if no bag recorded poses."""
+        self.object_pos = (np.memmap(self.root / "object_pos.bin", dtype=np.float32, mode="r",
+                                     shape=(n, len(self.objects), 3)) if self.objects else None)
+
+    def object_positions(self, i: int) -> np.ndarray | None:
+        """(T, len(objects), 3) world positions (m) of episode ``i``'s frames, NaN for an object its scene
+        lacks (or for every object, if its bag recorded no poses); None if no bag of the cache has poses."""
+        if self.object_pos is None:
+            return None
+        e = self.episodes[i]
+        return self.object_pos[e.start:e.start + e.length]
 
     @property
     def tasks(self) -> list[str]:
@@ -123,6 +138,7 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
     tmp.mkdir(parents=True)
     files = {k: open(tmp / f"{k}.bin", "wb") for k in ARRAYS}
     episodes: list[CachedEpisode] = []
+    poses: list[tuple[tuple[str, ...], np.ndarray] | None] = []  # per episode: (names, (T, n, 3))
     skipped: list[tuple[str, str]] = []
     frames = 0
     try:
@@ -144,6 +160,8 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
             files["wrist"].write(np.ascontiguousarray(ep.wrist).tobytes())
             files["proprio"].write(ep.proprio.astype(np.float32).tobytes())
             files["actions"].write(ep.actions.astype(np.float32).tobytes())
+            poses.append(None if ep.object_poses is None else
+                         (ep.object_poses.names, ep.object_poses.poses[:, :, :3].astype(np.float32)))
             i = ep.info
             episodes.append(CachedEpisode(frames, len(ep), i.suite, bag_task(bag, i), i.language,
                                           i.init_state_index, str(bag)))
@@ -156,8 +174,17 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
         raise ValueError(f"no readable demo bags under {list(map(str, bag_roots))}")
     for path, why in skipped:
         print(f"[cache] skipped {path}: {why}", flush=True)
+    objects = sorted({n for p in poses if p is not None for n in p[0]})
+    if objects:
+        column = {n: j for j, n in enumerate(objects)}
+        with open(tmp / "object_pos.bin", "wb") as f:
+            for e, p in zip(episodes, poses):
+                block = np.full((e.length, len(objects), 3), np.nan, np.float32)
+                if p is not None:
+                    block[:, [column[n] for n in p[0]]] = p[1]
+                f.write(block.tobytes())
     meta = {"version": CACHE_VERSION, "image_size": image_size, "fingerprint": fp, "frames": frames,
-            "episodes": [asdict(e) for e in episodes], "skipped": skipped}
+            "episodes": [asdict(e) for e in episodes], "skipped": skipped, "objects": objects}
     (tmp / "index.json").write_text(json.dumps(meta, indent=1))
     if cache_dir.exists():
         shutil.rmtree(cache_dir)

@@ -20,6 +20,8 @@ _HELP = {
     "grad_clip": "clip the global gradient norm to this before each step (0 = off)",
     "lr": "peak learning rate of the cosine schedule (paper: 1e-4)",
     "init_from": "checkpoint whose whole policy starts the run (e.g. an end-to-end phase after a frozen one)",
+    "aux_objects": "weight of the training-only loss regressing every object's position from each frame "
+                   "(bags with /object_poses); 0 = off",
 }
 
 

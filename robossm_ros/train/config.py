@@ -43,6 +43,9 @@ class TrainConfig:
         init_from: checkpoint whose whole policy (every weight, cameras included) starts the run, e.g. an
             end-to-end phase after a frozen one; the model type and sizes must match. The normalisation
             statistics are this run's own (from its training episodes). Empty = a fresh initialisation.
+        aux_objects: weight of a training-only auxiliary loss that regresses every object's world position
+            from each frame's embedding (robossm_ros/train/aux.py; the bags must record ``/object_poses``);
+            0 = off. Never a policy input: the checkpoint serves exactly as without it.
         seed: base seed of sampling, augmentation and initialisation.
         cache_dir: training cache location (default: <out>/../cache/<image_size>px).
     """
@@ -74,6 +77,7 @@ class TrainConfig:
     encoder: str = "end_to_end"
     encoder_from: str = ""
     init_from: str = ""
+    aux_objects: float = 0.0
     feature_copies: int = 4
 
     def __post_init__(self):
@@ -96,6 +100,8 @@ class TrainConfig:
             raise ValueError(f"feature_copies={self.feature_copies}: expected >= 0")
         if self.threads < 0:
             raise ValueError(f"threads={self.threads}: expected >= 0 (0 = every core)")
+        if self.aux_objects < 0:
+            raise ValueError(f"aux_objects={self.aux_objects}: expected >= 0 (0 = off)")
         if self.grad_clip < 0:
             raise ValueError(f"grad_clip={self.grad_clip}: expected >= 0 (0 = off)")
 

@@ -70,6 +70,8 @@ class ICILDataset:
             :mod:`robossm_ros.train.features`): samples then carry "<camera>_feat" (T, camera_feat) instead
             of images; each demo of a sample takes one of the augmented copies (per camera) when
             ``augment`` is set, the clean copy 0 otherwise.
+        objects: samples also carry "object_pos" (T, n_objects, 3), every object's world position per
+            frame (training-only ground truth for :mod:`robossm_ros.train.aux`; the cache must have it).
 
     Raises:
         ValueError: a query's task has fewer than ``prompt_demos`` other episodes.
@@ -77,8 +79,11 @@ class ICILDataset:
 
     def __init__(self, cache: DemoCache, episodes: list[int], prompt_demos: int,
                  query_episodes: list[int] | None = None, augment: Augment | None = None,
-                 language: dict[str, np.ndarray] | None = None, seed: int = 0, features=None):
-        self.cache, self.prompt_demos, self.augment = cache, prompt_demos, augment
+                 language: dict[str, np.ndarray] | None = None, seed: int = 0, features=None,
+                 objects: bool = False):
+        if objects and cache.object_pos is None:
+            raise ValueError(f"{cache.root}: no bag of this cache recorded object poses (/object_poses)")
+        self.cache, self.prompt_demos, self.augment, self.objects = cache, prompt_demos, augment, objects
         self.language, self.seed, self.features = language, seed, features
         self.by_task: dict[str, list[int]] = {}
         for i in episodes:
@@ -128,17 +133,22 @@ class ICILDataset:
                                               + [np.ones(len(parts[-1]["actions"]), bool)])
         if self.language is not None:
             sample["language"] = np.asarray(self.language[task], np.float32)
+        if self.objects:
+            sample["object_pos"] = np.concatenate([self.cache.object_positions(i) for i in episodes])
         return sample
 
 
 def collate(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
-    """Pad samples to the longest in time; ``mask`` is False on padding (excluded from the loss)."""
+    """Pad samples to the longest in time; ``mask`` is False on padding (excluded from the loss).
+    ``object_pos`` pads with NaN (an absent object), everything else with 0."""
     T = max(len(s["actions"]) for s in samples)
     out: dict[str, torch.Tensor] = {}
     keys = [k for k in (*CAMERAS, *(f"{c}{FEATURE_SUFFIX}" for c in CAMERAS)) if k in samples[0]]
-    for key in (*keys, "proprio", "actions", "query_mask"):
+    extra = ("object_pos",) if "object_pos" in samples[0] else ()
+    for key in (*keys, "proprio", "actions", "query_mask", *extra):
         first = samples[0][key]
-        buf = np.zeros((len(samples), T) + first.shape[1:], first.dtype)
+        pad = np.nan if key == "object_pos" else 0  # an absent object is NaN, so is its padding
+        buf = np.full((len(samples), T) + first.shape[1:], pad, first.dtype)
         for b, s in enumerate(samples):
             buf[b, :len(s[key])] = s[key]
         out[key] = torch.from_numpy(buf)

@@ -23,11 +23,13 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
 from robossm_ros.models.checkpoint import PRETRAINED_PREFIX, load_policy, save_policy
 from robossm_ros.models.language import embed_tasks
 from robossm_ros.models.normalization import normalization_from_arrays
+from robossm_ros.train.aux import AUX_FILE, ObjectPositionHead, object_centers
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
@@ -165,8 +167,16 @@ class Trainer:
         if cfg.encoder == "frozen":
             freeze_cameras(self.policy, cfg.encoder_from)
             self.features = self._feature_cache(cache_dir.parent / "features", aug)
+        self.aux = None
+        if cfg.aux_objects > 0:
+            if self.cache.object_pos is None:
+                raise ValueError(f"aux_objects={cfg.aux_objects}: no bag under {cfg.bags} records object poses "
+                                 "(/object_poses); regenerate the demos with robossm demos generate")
+            self.aux = ObjectPositionHead(self.policy.config.d_model, self.cache.objects,
+                                          object_centers(self.cache, self.train_eps), cfg.aux_objects).to(self.device)
         self.train_set = ICILDataset(self.cache, self.train_eps, cfg.prompt_demos, augment=aug,
-                                     language=language, seed=cfg.seed, features=self.features)
+                                     language=language, seed=cfg.seed, features=self.features,
+                                     objects=self.aux is not None)
         self.val_set = (ICILDataset(self.cache, self.train_eps + self.val_eps, cfg.prompt_demos,
                                     query_episodes=self.val_eps, language=language, seed=cfg.seed + 1,
                                     features=self.features)
@@ -174,12 +184,15 @@ class Trainer:
         self.model = self.policy
         if self.world > 1:
             self.model = torch.nn.parallel.DistributedDataParallel(self.policy)
-        self.opt = torch.optim.AdamW(trainable_parameters(self.policy), lr=cfg.lr, betas=cfg.betas,
-                                     weight_decay=cfg.weight_decay)
+        self.opt = torch.optim.AdamW(trainable_parameters(self.policy) + self._aux_parameters(), lr=cfg.lr,
+                                     betas=cfg.betas, weight_decay=cfg.weight_decay)
         per_epoch = math.ceil(len(self.train_set) / cfg.batch_size)
         self.steps_per_epoch = min(per_epoch, cfg.max_batches) if cfg.max_batches else per_epoch
         self.total_steps = self.steps_per_epoch * cfg.epochs
         self.epoch, self.step = 0, 0
+
+    def _aux_parameters(self) -> list:
+        return list(self.aux.parameters()) if self.aux is not None else []
 
     def _feature_cache(self, root: Path, aug):
         """The frozen cameras' features of every cached frame (rank 0 builds, the others wait and open)."""
@@ -203,6 +216,8 @@ class Trainer:
         meta = load_train_state(last / "optimizer", self.opt)
         saved = load_policy(last, device=self.device)
         self.policy.load_state_dict(saved.state_dict())
+        if self.aux is not None:
+            self.aux.load_state_dict(load_file(str(last / AUX_FILE), device=str(self.device)))
         self.epoch, self.step = meta["epoch"], meta["step"]
         if not self.quiet and self.rank == 0:
             print(f"[train] resumed {self.out} at epoch {self.epoch}, step {self.step}", flush=True)
@@ -220,6 +235,9 @@ class Trainer:
         shutil.rmtree(tmp, ignore_errors=True)
         save_policy(self.policy, tmp, extra=extra)
         save_train_state(tmp / "optimizer", self.opt, {"epoch": self.epoch, "step": self.step})
+        if self.aux is not None:  # the run's, not the policy's: kept for resuming only
+            save_file({k: v.detach().cpu().contiguous() for k, v in self.aux.state_dict().items()},
+                      str(tmp / AUX_FILE))
         shutil.rmtree(old, ignore_errors=True)
         if last.exists():
             last.rename(old)
@@ -249,7 +267,7 @@ class Trainer:
         local = ks[self.rank::self.world]
         batch = collate([dataset[int(k)] for k in local])
         n_local = batch["mask"].sum()
-        loss, metrics = self.model(_to(batch, self.device))
+        loss, metrics = self.model(_to(batch, self.device), aux=self.aux)
         metrics["global_loss"] = float(loss.detach())
         if self.world > 1:
             n_global = n_local.clone().float()
@@ -267,9 +285,13 @@ class Trainer:
         loss, step_metrics = self._loss_on(ks, self.train_set)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
+        if self.aux is not None and self.world > 1:  # DDP syncs the policy's gradients, not the head's
+            for p in self.aux.parameters():
+                dist.all_reduce(p.grad)
+                p.grad /= self.world
         if self.cfg.grad_clip > 0:  # after DDP's all-reduce: every rank clips the same global gradient
             step_metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(
-                trainable_parameters(self.policy), self.cfg.grad_clip))
+                trainable_parameters(self.policy) + self._aux_parameters(), self.cfg.grad_clip))
         self.opt.step()
         return step_metrics
 
@@ -295,17 +317,21 @@ class Trainer:
                    disable=self.quiet or self.rank != 0)
         while self.epoch < cfg.epochs:
             self.train_set.set_epoch(self.epoch)
-            t0, losses = time.perf_counter(), []
+            t0, losses, aux_cm = time.perf_counter(), [], []
             for ks in self._global_batches():
                 lr = cosine_lr(self.step, self.total_steps, cfg.lr, cfg.lr_min)
                 step_metrics = self.train_step(list(ks), lr)
                 self.step += 1
                 losses.append(step_metrics["global_loss"])
+                if "aux_l1_cm" in step_metrics:
+                    aux_cm.append(step_metrics["aux_l1_cm"])
                 bar.update(1)
                 bar.set_postfix(loss=f"{losses[-1]:.4f}", lr=f"{lr:.2e}")
             self.epoch += 1
             metrics = {"epoch": self.epoch, "step": self.step, "train_loss": float(np.mean(losses)),
                        "lr": lr, "epoch_s": round(time.perf_counter() - t0, 2)}
+            if aux_cm:  # train_loss then includes the weighted auxiliary term; val_loss never does
+                metrics["aux_l1_cm"] = float(np.mean(aux_cm))
             if self.epoch % cfg.val_every == 0 or self.epoch == cfg.epochs:
                 metrics["val_loss"] = self.validate() if self.rank == 0 else float("nan")
             self._log(metrics)
