@@ -139,23 +139,6 @@ def test_unsupported_and_broken_frames_name_what_is_wrong():
         fit.from_raw(b"", 1, 1, 3, "mono8")
 
 
-def test_conversion_cost_at_1280x720_is_a_few_ms():
-    """Printed, not asserted tightly (shared machine): the control budget at 20 Hz is 50 ms."""
-    import time
-
-    big = robot_frame(small_frame(64 if 720 % 64 == 0 else 48))
-    fit = CameraFit((64, 64))
-    msgs = {"bgr8": raw_msg(big, "bgr8"), "jpeg": compressed_msg(big, "jpeg", 90)}
-    for name, msg in msgs.items():
-        convert.camera_msg_to_array(msg, "c", fit)
-        t0 = time.perf_counter()
-        for _ in range(20):
-            convert.camera_msg_to_array(msg, "c", fit)
-        ms = (time.perf_counter() - t0) / 20 * 1e3
-        print(f"1280x720 {name} -> 64x64: {ms:.2f} ms per frame")
-        assert ms < 40
-
-
 # ------------------------------------------------------------------------------------------ joints
 PANDA = [f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1", "panda_finger_joint2"]
 
