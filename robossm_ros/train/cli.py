@@ -61,6 +61,11 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(json.dumps(cfg.__dict__, indent=1))
         return 0
-    metrics = Trainer(cfg).run()
+    try:  # the data or a source checkpoint does not fit the config: one line, no traceback
+        trainer = Trainer(cfg)
+    except ValueError as exc:
+        print(f"robossm train: {exc}", file=sys.stderr)
+        return 2
+    metrics = trainer.run()
     print(json.dumps(metrics))
     return 0

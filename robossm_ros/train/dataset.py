@@ -93,8 +93,9 @@ class ICILDataset:
             task = cache.episodes[q].task
             others = [i for i in self.by_task.get(task, []) if i != q]
             if len(others) < prompt_demos:
-                raise ValueError(f"task {task!r}: {len(others)} demonstrations available for the prompt of a "
-                                 f"query, prompt_demos={prompt_demos} needs at least that many")
+                raise ValueError(f"task {task!r}: {len(others)} other demonstration(s) for the prompt of a "
+                                 f"query, prompt_demos={prompt_demos} needs {prompt_demos} (more demos, or a "
+                                 "smaller prompt_demos or val_demos)")
         self.epoch = 0
 
     def __len__(self) -> int:

@@ -246,6 +246,20 @@ def test_train_on_a_bag_with_an_inf_action_names_the_bag(corpus, tmp_path):
                        str(d / "demo_001"), "field 'actions' must be finite")
 
 
+def test_train_with_too_few_demos_for_the_prompt_or_poses_for_the_aux_loss_says_so(corpus, tmp_path):
+    root, bags = corpus
+    d = tmp_path / "bags" / "some_task"
+    d.mkdir(parents=True)
+    shutil.copytree(bags["good"], d / "demo_000")
+    shutil.copytree(bags["good"], d / "demo_001")
+    base = ["train", "--bags", str(tmp_path / "bags"), "--out", str(tmp_path / "run"), "--model", "robossm",
+            "--image-size", str(SIZE), "--val-demos", "0"]
+    expect_clear_error("train: fewer demos than the prompt needs", base + ["--prompt-demos", "2"],
+                       "task '", "prompt_demos=2 needs 2")
+    expect_clear_error("train: aux loss on bags without object poses", base + ["--prompt-demos", "1",
+                       "--aux-objects", "0.1"], "aux_objects=0.1", "/object_poses")
+
+
 # ----------------------------------------------------------------------------------- checkpoints
 
 @pytest.fixture(scope="module")
