@@ -33,7 +33,7 @@ from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.episode import CAMERAS
 from robossm_ros.models.checkpoint import save_policy
 from robossm_ros.models.encoders import FEATURE_SUFFIX
-from robossm_ros.models.longhorn import ScanOptions, fused_available, longhorn_core
+from robossm_ros.models.longhorn import fused_available, longhorn_core
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import collate
 from robossm_ros.train.trainer import Trainer, trainable_parameters

@@ -10,7 +10,7 @@ training scenes instead of unseen tasks, its --bags being the training bags.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import CompressedImage, Image, JointState
 
-from robossm_ros.data.episode import ACTION_DIM, GRIPPER_DIM, JOINT_DIM
+from robossm_ros.data.episode import ACTION_DIM, JOINT_DIM
 from robossm_ros.data.contract import load_contract
 from robossm_ros.nodes.camera import CameraFit, FrameError, UnsupportedEncoding
 

@@ -85,7 +85,7 @@ from robossm_ros.models.finite import NonFiniteError, checked_step
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.camera import CameraFit, check_crop_box
 from robossm_ros.nodes.convert import ConversionError, UnsupportedEncodingError
-from robossm_ros.nodes.params import (MODES, bag_list, parameter_usage, parameters, request_problem,  # noqa: F401
+from robossm_ros.nodes.params import (bag_list, parameter_usage, parameters, request_problem,
                                       validate_parameter)
 from robossm_ros.nodes.prompt import PromptManager, instruction_embedding, warm_up
 from robossm_ros.nodes.recorder import DemoRecorder

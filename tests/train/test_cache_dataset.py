@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from robossm_ros.data.bag_read import read_episode
-from robossm_ros.train.cache import DemoCache, build_cache
+from robossm_ros.train.cache import build_cache
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
 
 

@@ -24,7 +24,7 @@ class DoorCloseExpert(PhaseExpert):
     def __init__(self, env, rng: np.random.Generator, obj: str, max_attempts: int = 2):
         super().__init__(env, rng)
         raw = env.raw
-        model, data = env.sim.model._model, env.sim.data._data
+        model = env.sim.model._model
         art = raw.get_object(obj)
         self.joint = art.joints[-1] if art.joints else None
         self.jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, self.joint)
