@@ -19,3 +19,20 @@ robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
 robossm eval --offline --suite libero_object_ambiguous --checkpoint robossm=$D/runs/amb_robossm/last \
   --checkpoint icrt=$D/runs/amb_icrt/last --bags $D/prompts/libero_object_ambiguous \
   --prompt-demos 1,2,4,8,16 --queries 4 --out results/libero_object_ambiguous_offline
+
+# 2026-12-20: the second training run (results/libero_object_ambiguous_training/run_e2e.sh): the frozen
+# phase and the end-to-end phase with the object-position loss, N_test = 4, 5 episodes per task, seed 0,
+# prompt pool of 8 demos per unseen task (the pool of 32 above was lost with the machine; --per-task 32
+# extends it). The two evaluations ran one after the other (config_amb2_frozen.json, config_amb2_e2e_aux.json).
+robossm demos generate --suite libero_object_ambiguous --split test --per-task 8 --scenes sampled \
+  --out $D/prompts --workers 2 --seed 0
+robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm_amb2_frozen=$D/runs/amb2_frozen/last \
+  --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 5 --seeds 0 --workers 1 --threads 1 \
+  --out results/libero_object_ambiguous_ntest_sweep
+robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm_amb2_e2e_aux=$D/runs/amb2_e2e_aux/last \
+  --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 5 --seeds 0 --workers 2 --threads 1 \
+  --out results/libero_object_ambiguous_ntest_sweep
+robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
+robossm eval --offline --suite libero_object_ambiguous --checkpoint robossm_amb2_frozen=$D/runs/amb2_frozen/last \
+  --checkpoint robossm_amb2_e2e_aux=$D/runs/amb2_e2e_aux/last --bags $D/prompts/libero_object_ambiguous \
+  --prompt-demos 1,2,4 --queries 4 --threads 1 --out results/libero_object_ambiguous_offline/amb2
