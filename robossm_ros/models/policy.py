@@ -273,7 +273,7 @@ class SequencePolicy(nn.Module):
                 float (raw); "mask" (B, T) bool, False = trailing padding (no loss); "language" (B, 384)
                 float when the policy uses language.
             aux: a training-only term ``aux(h, batch) -> (loss, metrics)`` on the per-frame embedding h
-                (B, T, d_model), added to the loss (e.g. robossm_ros.train.aux.ObjectPositionHead); None = off.
+                (B, T, d_model), added to the loss (e.g. robossm_ros.train.auxiliary.ObjectPositionHead); None = off.
 
         Returns:
             (loss, metrics): scalar loss tensor (the config's L1 or MSE on normalised actions, plus ``aux``'s

@@ -5,7 +5,7 @@ flattened into four raw arrays (agentview, wrist, proprio, actions) concatenated
 plus an index (``index.json``) of where each episode starts, its task and its source bag. Bags that
 record ``/object_poses`` (training-only simulator ground truth) also give ``object_pos``: every frame's
 world position of every object named in any bag (``DemoCache.objects``, NaN where a scene lacks it),
-for an auxiliary loss (robossm_ros/train/aux.py); it is never a policy input. The cache
+for an auxiliary loss (robossm_ros/train/auxiliary.py); it is never a policy input. The cache
 is derived data: its fingerprint is the list of (bag, size, mtime) it was built from, and it is
 rebuilt when the bags change. Writing goes to a temporary directory renamed into place, so an
 interrupted build never leaves a half cache behind.

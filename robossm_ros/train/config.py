@@ -44,7 +44,7 @@ class TrainConfig:
             end-to-end phase after a frozen one; the model type and sizes must match. The normalisation
             statistics are this run's own (from its training episodes). Empty = a fresh initialisation.
         aux_objects: weight of a training-only auxiliary loss that regresses every object's world position
-            from each frame's embedding (robossm_ros/train/aux.py; the bags must record ``/object_poses``);
+            from each frame's embedding (robossm_ros/train/auxiliary.py; the bags must record ``/object_poses``);
             0 = off. Never a policy input: the checkpoint serves exactly as without it.
         seed: base seed of sampling, augmentation and initialisation.
         cache_dir: training cache location (default: <out>/../cache/<image_size>px).

@@ -71,7 +71,7 @@ class ICILDataset:
             of images; each demo of a sample takes one of the augmented copies (per camera) when
             ``augment`` is set, the clean copy 0 otherwise.
         objects: samples also carry "object_pos" (T, n_objects, 3), every object's world position per
-            frame (training-only ground truth for :mod:`robossm_ros.train.aux`; the cache must have it).
+            frame (training-only ground truth for :mod:`robossm_ros.train.auxiliary`; the cache must have it).
 
     Raises:
         ValueError: a query's task has fewer than ``prompt_demos`` other episodes.

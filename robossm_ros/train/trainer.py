@@ -29,7 +29,7 @@ from tqdm import tqdm
 from robossm_ros.models.checkpoint import PRETRAINED_PREFIX, load_policy, save_policy
 from robossm_ros.models.language import embed_tasks
 from robossm_ros.models.normalization import normalization_from_arrays
-from robossm_ros.train.aux import AUX_FILE, ObjectPositionHead, object_centers
+from robossm_ros.train.auxiliary import AUX_FILE, ObjectPositionHead, object_centers
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate

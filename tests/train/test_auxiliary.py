@@ -1,4 +1,4 @@
-"""The training-only object-position loss (robossm_ros/train/aux.py) and the cache's object positions."""
+"""The training-only object-position loss (robossm_ros/train/auxiliary.py) and the cache's object positions."""
 import dataclasses
 
 import numpy as np
@@ -10,7 +10,7 @@ from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.episode import ObjectPoses
 from robossm_ros.models.checkpoint import load_policy
-from robossm_ros.train.aux import AUX_FILE, SCALE_M, ObjectPositionHead
+from robossm_ros.train.auxiliary import AUX_FILE, SCALE_M, ObjectPositionHead
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import ICILDataset, collate
