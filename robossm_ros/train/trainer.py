@@ -184,15 +184,13 @@ class Trainer:
         self.model = self.policy
         if self.world > 1:
             self.model = torch.nn.parallel.DistributedDataParallel(self.policy)
-        self.opt = torch.optim.AdamW(trainable_parameters(self.policy) + self._aux_parameters(), lr=cfg.lr,
-                                     betas=cfg.betas, weight_decay=cfg.weight_decay)
+        # what the optimiser steps and the gradient clip sees: the policy's trainable weights, then the head's
+        self.params = trainable_parameters(self.policy) + (list(self.aux.parameters()) if self.aux is not None else [])
+        self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
         per_epoch = math.ceil(len(self.train_set) / cfg.batch_size)
         self.steps_per_epoch = min(per_epoch, cfg.max_batches) if cfg.max_batches else per_epoch
         self.total_steps = self.steps_per_epoch * cfg.epochs
         self.epoch, self.step = 0, 0
-
-    def _aux_parameters(self) -> list:
-        return list(self.aux.parameters()) if self.aux is not None else []
 
     def _feature_cache(self, root: Path, aug):
         """The frozen cameras' features of every cached frame (rank 0 builds, the others wait and open)."""
@@ -291,7 +289,7 @@ class Trainer:
                 p.grad /= self.world
         if self.cfg.grad_clip > 0:  # after DDP's all-reduce: every rank clips the same global gradient
             step_metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(
-                trainable_parameters(self.policy) + self._aux_parameters(), self.cfg.grad_clip))
+                self.params, self.cfg.grad_clip))
         self.opt.step()
         return step_metrics
 

@@ -234,12 +234,18 @@ def test_prompt_bags_are_refused_naming_the_bag(corpus, tiny_checkpoint, name, s
     assert pm.fresh_state().steps == state.steps
 
 
-def test_train_on_a_bag_with_an_inf_action_names_the_bag(corpus, tmp_path):
-    root, bags = corpus
+def _task_dir(tmp_path, bags, *names):
+    """tmp_path/bags/some_task/demo_000, demo_001, ...: copies of the corpus bags ``names``."""
     d = tmp_path / "bags" / "some_task"
     d.mkdir(parents=True)
-    shutil.copytree(bags["good"], d / "demo_000")
-    shutil.copytree(bags["inf_action"], d / "demo_001")
+    for i, name in enumerate(names):
+        shutil.copytree(bags[name], d / f"demo_{i:03d}")
+    return d
+
+
+def test_train_on_a_bag_with_an_inf_action_names_the_bag(corpus, tmp_path):
+    root, bags = corpus
+    d = _task_dir(tmp_path, bags, "good", "inf_action")
     expect_clear_error("train on an inf action", ["train", "--bags", str(tmp_path / "bags"), "--out",
                                                   str(tmp_path / "run"), "--model", "robossm",
                                                   "--image-size", str(SIZE)],
@@ -248,10 +254,7 @@ def test_train_on_a_bag_with_an_inf_action_names_the_bag(corpus, tmp_path):
 
 def test_train_with_too_few_demos_for_the_prompt_or_poses_for_the_aux_loss_says_so(corpus, tmp_path):
     root, bags = corpus
-    d = tmp_path / "bags" / "some_task"
-    d.mkdir(parents=True)
-    shutil.copytree(bags["good"], d / "demo_000")
-    shutil.copytree(bags["good"], d / "demo_001")
+    _task_dir(tmp_path, bags, "good", "good")
     base = ["train", "--bags", str(tmp_path / "bags"), "--out", str(tmp_path / "run"), "--model", "robossm",
             "--image-size", str(SIZE), "--val-demos", "0"]
     expect_clear_error("train: fewer demos than the prompt needs", base + ["--prompt-demos", "2"],
