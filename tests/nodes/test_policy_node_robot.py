@@ -15,11 +15,20 @@ the centre, other content around it); joint_states carry Franka names, shuffled,
 - deactivate: no action message for 1 s of observations; activate again: the same observations get the
   same actions as after the first activation (the kept prompt state, not prefilled again);
 - cleanup, then shutdown: the process exits with code 0.
+
+Both ends use ``config/fastdds_large_frames.xml``, as the README tells a robot with raw frames above 512 KB
+to: over Fast DDS's default transports a reliable stream of 2.76 MB frames sometimes stalls for good (this
+walk then waited 15 s for an action: in 1 of 3 runs on a 2-core machine, and in CI). Fast DDS reads the profile once
+per process, when its first participant starts, so the walk runs in a fresh interpreter.
 """
 from __future__ import annotations
 
 import io
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,6 +43,8 @@ REMAPS = {"camera/agentview/image_raw": "/robot/front/color/image_raw",
           "camera/wrist/image_raw/compressed": "/robot/hand/color/image_raw/compressed",
           "joint_states": "/robot/joint_states", "action": "/robot/policy/action"}
 N_OBS = 6
+REPO = Path(__file__).resolve().parents[2]
+PROFILE = REPO / "config" / "fastdds_large_frames.xml"
 
 
 def _assets(root):
@@ -91,6 +102,20 @@ def _reference(ckpt, bags, frames):
 
 
 def test_lifecycle_any_camera_and_renamed_joints(ros_install, tmp_path):
+    """The walk (:func:`walk`) in a fresh interpreter whose Fast DDS, and its node's, reads the profile."""
+    env = {**os.environ, "FASTDDS_DEFAULT_PROFILES_FILE": str(PROFILE)}
+    code = ("import sys, pathlib\n"
+            "from tests.nodes.test_policy_node_robot import walk\n"
+            "walk(pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2]))\n")
+    res = subprocess.run([sys.executable, "-c", code, str(ros_install), str(tmp_path)], cwd=REPO, env=env,
+                         capture_output=True, text=True, timeout=600)
+    print(res.stdout)
+    rc = res.returncode
+    assert rc == 0, f"the walk failed (exit {rc}):\n{res.stdout[-4000:]}\n{res.stderr[-8000:]}"
+
+
+def walk(ros_install: Path, tmp_path: Path) -> None:
+    """The whole walk of the module docstring; raises AssertionError at the first step that fails."""
     from PIL import Image as PILImage
     from diagnostic_msgs.msg import DiagnosticArray
     from lifecycle_msgs.msg import Transition
