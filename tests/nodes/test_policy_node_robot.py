@@ -18,8 +18,8 @@ the centre, other content around it); joint_states carry Franka names, shuffled,
 
 Both ends use ``config/fastdds_large_frames.xml``, as the README tells a robot with raw frames above 512 KB
 to: over Fast DDS's default transports a reliable stream of 2.76 MB frames sometimes stalls for good (this
-walk then waited 15 s for an action: in 1 of 3 runs on a 2-core machine, and in CI). Fast DDS reads the profile once
-per process, when its first participant starts, so the walk runs in a fresh interpreter.
+walk then waited 15 s for an action: in 1 of 3 runs on a 2-core machine, and in CI). Fast DDS reads the
+profile once per process, when its first participant starts, so the walk runs in a fresh interpreter.
 """
 from __future__ import annotations
 
@@ -152,7 +152,8 @@ def walk(ros_install: Path, tmp_path: Path) -> None:
     with Launcher(install=ros_install, log_dir=tmp_path / "logs") as launch:
         node = launch.start("policy_node", remaps=REMAPS, params={
             "checkpoint": str(ckpt), "prompt_bags": [str(b) for b in bags], "mode": "lockstep",
-            "autostart": False, "wrist.transport": "compressed", "agentview.reliability": "reliable", "proprio_joint_names": PANDA[:7],
+            "autostart": False, "wrist.transport": "compressed", "agentview.reliability": "reliable",
+            "proprio_joint_names": PANDA[:7],
             "diagnostics_period_s": 0.25})
         with TestNode(launch.domain_id, "robot") as t:
             actions, diags = [], []
