@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 g++"  # g++: pip builds meshoptimizer (render_detail fast)
 missing=$(for p in $APT_PKGS; do dpkg -s "$p" >/dev/null 2>&1 || echo "$p"; done)
 if [ -n "$missing" ]; then
   echo "[setup] apt: installing $missing"
@@ -19,7 +19,7 @@ PY=${PYTHON:-python3}
 echo "[setup] pip: installing pinned requirements (constraints.txt)"
 .venv/bin/pip install -q --disable-pip-version-check -r requirements.txt -c constraints.txt 2>&1 \
   | grep -v "^WARNING: Location" || true
-.venv/bin/python -c "import torch, rclpy, libero, rosbags" \
+.venv/bin/python -c "import torch, rclpy, libero, rosbags, meshoptimizer" \
   || { echo "[setup] ERROR: core imports failed after pip install" >&2; exit 1; }
 .venv/bin/pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e . 2>&1 \
   | grep -v "^WARNING: Location" || true
@@ -27,5 +27,6 @@ echo "[setup] pip: installing pinned requirements (constraints.txt)"
 echo "[setup] colcon build -> install/"
 # shellcheck disable=SC1091
 . .venv/bin/activate
-colcon build --base-paths . >/dev/null 2>log/colcon_stderr.txt || { mkdir -p log; colcon build --base-paths .; }
+mkdir -p log
+colcon build --base-paths . >/dev/null 2>log/colcon_stderr.txt || colcon build --base-paths .
 echo "[setup] done: source .ci/env.sh to use ros2-style executables (install/robossm_ros/lib/robossm_ros/)"

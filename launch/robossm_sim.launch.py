@@ -21,6 +21,8 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+from robossm_ros.sim.render_detail import RENDER_DETAIL
+
 
 def _beside(name: str):
     """The launch file ``name`` next to this one, as a module (launch files are not a package)."""
@@ -42,6 +44,8 @@ def generate_launch_description():
         DeclareLaunchArgument("init_state", default_value="0"),
         DeclareLaunchArgument("image_size", default_value="0",
                               description="camera resolution of the bridge (0 = the checkpoint's)"),
+        DeclareLaunchArgument("render_detail", default_value=RENDER_DETAIL,
+                              description="what the bridge's cameras draw: full or fast (same physics)"),
     ]
     bridge = Node(
         package="robossm_ros", executable="sim_bridge_node", name="sim_bridge_node", output="screen",
@@ -50,6 +54,7 @@ def generate_launch_description():
             "checkpoint": arg("checkpoint"),  # the bridge renders at the checkpoint's image size
             "init_state": ParameterValue(arg("init_state"), value_type=int),
             "image_size": ParameterValue(arg("image_size"), value_type=int),
+            "render_detail": arg("render_detail"),
             "mode": arg("mode"), "auto_advance": True,
             # the bridge resets the policy before each episode's first observation (lockstep determinism)
             "policy_reset_service": f"/{policy_launch.POLICY_NODE_NAME}/reset",

@@ -6,6 +6,7 @@
     robossm bench prefill [--demos 32] [--paths blockwise blockwise+compile fused] [--cold-numba]
     robossm bench roofline [--threads N]                   # sgemm peak of this machine
     robossm bench ros ...                                  # serving figures over DDS (robossm_ros.bench.ros_latency)
+    robossm bench sim     [--sizes 64,128] [--json PATH] [--picture PNG]   # simulator step: full vs fast render detail
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import argparse
 
 import torch
 
-from robossm_ros.bench import prefill, ros_latency, runtime, scan, train
+from robossm_ros.bench import prefill, ros_latency, runtime, scan, sim, train
 
 
 def _int_list(text: str) -> list[int]:
@@ -74,8 +75,14 @@ def _roofline(args) -> int:
     return 0
 
 
+def _sim(args) -> int:
+    sim.run(args.sizes, steps=args.steps, rounds=args.rounds, every=args.every, json_path=args.json,
+            picture=args.picture, skip_fidelity=args.no_fidelity)
+    return 0
+
+
 def register(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="bench", metavar="{runtime,scan,train,prefill,roofline,ros}")
+    sub = parser.add_subparsers(dest="bench", metavar="{runtime,scan,train,prefill,roofline,ros,sim}")
     p = sub.add_parser("runtime", help="RoboSSM vs ICRT prefill and control-step latency (paper Fig. 10)")
     p.add_argument("--prompt-demos", type=_int_list, default=[1, 2, 4, 8, 16, 32],
                    help="comma-separated prompt sizes N (demonstrations)")
@@ -132,5 +139,16 @@ def register(parser: argparse.ArgumentParser) -> None:
     r = sub.add_parser("roofline", help="measured sgemm peak of this machine")
     r.add_argument("--threads", type=_positive)
     r.set_defaults(func=_roofline)
+
+    m = sub.add_parser("sim", help="LIBERO step, render and physics time under render detail full vs fast, "
+                                   "and fast's pixel difference from full on the same states")
+    m.add_argument("--sizes", type=_int_list, default=[64, 128], help="camera image sizes")
+    m.add_argument("--steps", type=_positive, default=10, help="timed steps per env per round and phase")
+    m.add_argument("--rounds", type=_positive, default=4, help="interleaved rounds over the envs")
+    m.add_argument("--every", type=_positive, default=6, help="fidelity: compare the state every N expert steps")
+    m.add_argument("--no-fidelity", action="store_true", help="speed rows only")
+    m.add_argument("--json", metavar="PATH", help="write the rows as JSON")
+    m.add_argument("--picture", metavar="PNG", help="write full | fast | difference x8 of a few compared frames")
+    m.set_defaults(func=_sim)
 
     ros_latency.register(sub.add_parser("ros", help="prompt prefill from bags and DDS observation-to-action latency"))

@@ -15,13 +15,14 @@ latest message at or before each step. Bags without it read with ``Episode.objec
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from robossm_ros.data.bag_format import BagError
-from robossm_ros.data.bag_messages import bag_location, open_reader, read_messages, select_connections
+from robossm_ros.data.bag_messages import _load_metadata, bag_location, open_reader, read_messages, select_connections
+from robossm_ros.data.bag_write import RENDER_DETAIL_KEY
 from robossm_ros.data.contract import IMAGE_ROLES, REQUIRED_ROLES, TopicMap, load_contract
 from robossm_ros.data.episode import JOINT_DIM, Episode, EpisodeInfo, ObjectPoses
 
@@ -198,6 +199,27 @@ def info_from_msg(m) -> EpisodeInfo:
                        init_state_index=int(m.init_state_index), success=bool(m.success))
 
 
+def render_detail_of(meta: dict | None) -> str:
+    """The renderer a bag's metadata.yaml records (``custom_data``), "" if none."""
+    custom = (meta or {}).get("custom_data")
+    value = custom.get(RENDER_DETAIL_KEY, "") if isinstance(custom, dict) else ""
+    return value if isinstance(value, str) else ""
+
+
+def bag_render_detail(path: str | Path) -> str:
+    """The renderer recorded in a bag's metadata.yaml ("" if none, or for a bare .mcap).
+
+    Raises:
+        BagError: not a bag, or its metadata.yaml is invalid.
+    """
+    loc = bag_location(Path(path))
+    return render_detail_of(_load_metadata(loc) if loc.is_dir() else None)
+
+
+def _with_render_detail(info: EpisodeInfo, meta: dict | None) -> EpisodeInfo:
+    return replace(info, render_detail=render_detail_of(meta))
+
+
 def read_episode(path: str | Path, topics: TopicMap | None = None, info: EpisodeInfo | None = None,
                  image_size: int | tuple[int, int] | None = None, *, pairing: str = "auto",
                  max_lag_s: float = 0.5) -> Episode:
@@ -249,7 +271,7 @@ def read_episode(path: str | Path, topics: TopicMap | None = None, info: Episode
                  joint_pos=np.ascontiguousarray(proprio[:, :JOINT_DIM]),
                  gripper=np.ascontiguousarray(proprio[:, JOINT_DIM:]),
                  actions=actions[idx["action"]], stamps_ns=stamps.astype(np.int64),
-                 info=info if info is not None else (_decode_info(streams) or EpisodeInfo()),
+                 info=info if info is not None else _with_render_detail(_decode_info(streams) or EpisodeInfo(), meta),
                  object_poses=_decode_object_poses(streams, loc, stamps.astype(np.int64), pairing))
     try:
         return ep.validate(source=str(loc))

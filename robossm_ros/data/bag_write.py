@@ -19,6 +19,7 @@ from robossm_ros.data.episode import Episode
 # custom_data keys written into metadata.yaml by write_episode (the checksums: bag_integrity.CHECKSUM_KEY).
 FORMAT_KEY = "robossm_ros.format"
 FORMAT_VALUE = "demo-bag-1"
+RENDER_DETAIL_KEY = "robossm_ros.render_detail"  # which simulator renderer made the images (EpisodeInfo.render_detail)
 _INFINITE = QosTime(9223372036, 854775807)  # how rosbag2 (Jazzy) writes an infinite QoS duration
 # demo_info is latched so a late subscriber of `ros2 bag play` still gets it. The streams record
 # no QoS profile: players then use rosbag2's default (reliable, volatile, keep last 10), and
@@ -112,6 +113,8 @@ def _write_bag(bagdir: Path, ep: Episode, topics: TopicMap) -> None:
                                                           ep.object_poses.names, ep.object_poses.poses[t]))
         writer.set_custom_data(FORMAT_KEY, FORMAT_VALUE)
         writer.set_custom_data(CHECKSUM_KEY, tally.checksums())
+        if ep.info.render_detail:
+            writer.set_custom_data(RENDER_DETAIL_KEY, ep.info.render_detail)
 
 
 def _fsync_tree(path: Path) -> None:

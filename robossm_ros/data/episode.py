@@ -59,6 +59,7 @@ class EpisodeInfo:
     language: str = ""
     init_state_index: int = -1
     success: bool = True
+    render_detail: str = ""  # the simulator renderer that made the images (full, fast); "" = not recorded
 
 
 @dataclass

@@ -30,6 +30,7 @@ from robossm_ros.eval.protocol import Point, ResultsFile
 from robossm_ros.eval.runner import bags_by_task, evaluate
 from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info
 from robossm_ros.sim import suites
+from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS
 
 
 def _ints(text: str) -> list[int]:
@@ -80,6 +81,9 @@ def add_shared_arguments(p) -> list[argparse.Action]:
                        help="episodes per task per point (default the preset's or 20, the paper's); --over-ros: "
                        "episodes from K consecutive init states (default 1)"),
         p.add_argument("--max-steps", type=int, default=None, help="episode limit (default: the suite's)"),
+        p.add_argument("--render-detail", choices=RENDER_DETAILS, default=RENDER_DETAIL,
+                       help="what the simulator's cameras draw: full or fast (visual meshes reduced, same "
+                       "physics; README Rendering); recorded with every episode"),
         p.add_argument("--device", default="cpu", help="torch device (of the policy node with --over-ros)"),
         p.add_argument("--seed", type=int, default=None,
                        help="--offline: the query and prompt draw; --over-ros: the simulator reset seed (default 0)"),
@@ -235,7 +239,8 @@ def _evaluate(args, preset, out: Path):
     partial = preset.partial_credit if preset else suites.get_suite(suite).partial_credit
     return evaluate(points, args.bags, out / "episodes.jsonl", episodes=args.episodes, workers=args.workers,
                     threads=args.threads, device=args.device, max_steps=args.max_steps, partial_credit=partial,
-                    videos=args.videos, tsne=args.tsne or (preset.tsne if preset else 0))
+                    videos=args.videos, tsne=args.tsne or (preset.tsne if preset else 0),
+                    render_detail=args.render_detail)
 
 
 def _evaluate_swap(args, preset, out: Path, suite: str, tasks: list[str], ns, alphas, gammas):
@@ -264,7 +269,7 @@ def _evaluate_swap(args, preset, out: Path, suite: str, tasks: list[str], ns, al
     partial = preset.partial_credit or suites.get_suite(suite).partial_credit
     return evaluate(points, args.bags, res_path, episodes=args.episodes, workers=args.workers,
                     threads=args.threads, device=args.device, max_steps=args.max_steps, partial_credit=partial,
-                    videos=args.videos, tsne=args.tsne or preset.tsne, plan=plan)
+                    videos=args.videos, tsne=args.tsne or preset.tsne, plan=plan, render_detail=args.render_detail)
 
 
 def _warn_used_inits(path: Path, index: dict) -> None:
@@ -365,7 +370,7 @@ def run_offline(args: argparse.Namespace) -> int:
 IN_PROCESS = Way(
     "", "rollouts in LIBERO, in process (the default)", _add_in_process_arguments,
     frozenset({"checkpoint", "bags", "suite", "tasks", "prompt_demos", "gamma", "episodes", "max_steps", "device",
-               "threads", "out", "report"}),
+               "threads", "out", "report", "render_detail"}),
     run_in_process)
 OFFLINE = Way(
     "--offline", "prompted action error on recorded demos, no simulator", _add_offline_arguments,

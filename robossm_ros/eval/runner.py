@@ -25,6 +25,7 @@ from robossm_ros.eval.rollout import run_episode
 from robossm_ros.eval.video import write_video
 from robossm_ros.models.checkpoint import checkpoint_digest, checkpoint_image_size, load_policy
 from robossm_ros.sim.libero_env import LiberoEnv
+from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail
 from robossm_ros.sim.scene_tasks import parse_scene_task, target_of
 from robossm_ros.workers import die_with_parent
 from robossm_ros.models.conditioning import prompt_state, task_language
@@ -74,12 +75,13 @@ def _policy(checkpoint: str, device: str):
     return _W[key]
 
 
-def _env(suite: str, task: str, image_size: int, max_steps: int | None):
-    key = ("env", suite, task, image_size, max_steps)
+def _env(suite: str, task: str, image_size: int, max_steps: int | None, render_detail: str):
+    key = ("env", suite, task, image_size, max_steps, render_detail)
     if key not in _W:
         for k in [k for k in _W if k[0] == "env"]:  # one simulator per worker: memory
             _W.pop(k).close()
-        _W[key] = LiberoEnv(suite, task, image_size=image_size, cameras=True, max_steps=max_steps)
+        _W[key] = LiberoEnv(suite, task, image_size=image_size, cameras=True, max_steps=max_steps,
+                            render_detail=render_detail)
     return _W[key]
 
 
@@ -111,7 +113,7 @@ def _init_worker(threads: int, parent_pid: int | None = None) -> None:
 def _job(args) -> tuple[int, dict]:
     job_id, point, episode, init_state, prompt_bags, image_size, max_steps, device, partial, media = args
     policy = _policy(point.checkpoint, device)
-    env = _env(point.suite, point.task, image_size, max_steps)
+    env = _env(point.suite, point.task, image_size, max_steps, media["render_detail"])
     state = _prompt_state(point, prompt_bags, device)
     frames = [] if media.get("video") else None
     trace = [] if media.get("tsne") else None
@@ -159,7 +161,8 @@ def plan_jobs(points: list[Point], bag_root: str | Path, episodes: int) -> list[
 def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, episodes: int = 20,
              workers: int = 1, threads: int | None = None, device: str = "cpu", max_steps: int | None = None,
              partial_credit: bool = False, quiet: bool = False, videos: int = 0, tsne: int = 0,
-             plan: list[tuple[Point, int, int, list[str]]] | None = None) -> ResultsFile:
+             plan: list[tuple[Point, int, int, list[str]]] | None = None,
+             render_detail: str = RENDER_DETAIL) -> ResultsFile:
     """Evaluate every point for ``episodes`` episodes; skip episodes already in ``results``.
 
     Args:
@@ -175,12 +178,15 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         partial_credit: LIBERO-Long scoring (fraction of goal predicates).
         videos, tsne: for the first this-many episodes of each point, write an agentview GIF /
             a latent t-SNE plot (prompt vs. rollout) next to the results file.
+        render_detail: what the cameras draw (:mod:`robossm_ros.sim.render_detail`); every episode's
+            record names it.
 
     Returns:
         the results file with every episode of every point.
     """
     if threads is not None and threads < 1:
         raise ValueError(f"--threads must be at least 1, got {threads}")
+    check_render_detail(render_detail, "--render-detail")
     res = ResultsFile(results)
     if plan is None:
         plan = plan_jobs(points, bag_root, episodes)
@@ -199,7 +205,7 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         threads = max(1, (os.cpu_count() or 1) // max(1, workers))
     media_dir = str(Path(results).parent)
     payload = [(j, p, e, i, pr, s, max_steps, device, partial_credit,
-                {"video": e < videos, "tsne": e < tsne, "dir": media_dir})
+                {"video": e < videos, "tsne": e < tsne, "dir": media_dir, "render_detail": render_detail})
                for j, (p, e, i, pr, s) in enumerate(jobs)]
     bar = tqdm(total=len(payload), desc="eval episodes", unit="ep", disable=quiet)
     ckpt_hash = {}
@@ -208,7 +214,8 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         point, e, _, prompt, _ = jobs[job_id]
         if point.checkpoint not in ckpt_hash:
             ckpt_hash[point.checkpoint] = checkpoint_digest(point.checkpoint)[:16]
-        extra = {"checkpoint_sha256": ckpt_hash[point.checkpoint], "prompt_bags": [Path(p).name for p in prompt]}
+        extra = {"checkpoint_sha256": ckpt_hash[point.checkpoint], "prompt_bags": [Path(p).name for p in prompt],
+                 "render_detail": render_detail}
         if point.prompt_task:  # a prompt swap: whose demonstrations the prompt was, and that task's object
             extra.update(prompt="right" if point.prompt_task == point.task else "wrong",
                          prompt_target=target_of(point.prompt_task),

@@ -67,6 +67,7 @@ from robossm_ros.nodes.spin import spin_node
 from robossm_ros.nodes.sync import RateMeter, RollingStats
 from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv  # LIBERO itself loads when the first env is built
+from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS
 
 MODES = ("lockstep", "realtime")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -82,6 +83,8 @@ PARAMETERS = (  # name, default, what it does (declared in this order; listed by
                       f"checkpoint's (encoder.image_size), or {IMAGE_SIZE} without one"),
     ("checkpoint", "", "the served policy's checkpoint, read for its image size only (image_size 0); '' = none"),
     ("seed", 0, "simulator reset seed"),
+    ("render_detail", RENDER_DETAIL, f"what the cameras draw: {' or '.join(RENDER_DETAILS)} (visual meshes reduced, "
+                                     "same physics; README Rendering)"),
     ("mode", "realtime", "realtime (step at control_rate_hz) or lockstep (one step per answering action)"),
     ("control_rate_hz", convert.wire_contract().control_rate_hz, "realtime step rate"),
     ("resend_s", 1.0, "lockstep: re-publish the observation if nothing answered it within this (s)"),
@@ -109,6 +112,8 @@ def _validate(params) -> str | None:
         v = p.value
         if p.name == "mode" and v not in MODES:
             return f"mode must be one of {MODES}, got {v!r}"
+        if p.name == "render_detail" and v not in RENDER_DETAILS:
+            return f"render_detail must be one of {RENDER_DETAILS}, got {v!r}"
         if p.name in ("control_rate_hz", "resend_s", "policy_reset_timeout_s") and not (isinstance(v, (int, float)) and v > 0):
             return f"{p.name} must be > 0, got {v!r}"
         if p.name == "image_size" and v != 0:
@@ -194,7 +199,7 @@ class SimBridgeNode(Node):
     # ----------------------------------------------------------------------------- parameters
     @staticmethod
     def _parameter_names() -> tuple[str, ...]:
-        return ("suite", "task", "init_state", "max_steps", "image_size", "checkpoint", "seed", "mode",
+        return ("suite", "task", "init_state", "max_steps", "image_size", "checkpoint", "seed", "render_detail", "mode",
                 "control_rate_hz", "resend_s", "policy_reset_timeout_s")
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -211,12 +216,13 @@ class SimBridgeNode(Node):
             task = suites.get_suite(suite).test_tasks[0]
         max_steps = self._param("max_steps") or None
         size = image_size_for(self._param("image_size"), self._param("checkpoint"))
-        key = (suite, task, size, self._param("seed"), max_steps)
+        key = (suite, task, size, self._param("seed"), max_steps, self._param("render_detail"))
         if self._env is None or key != self._env_key:
             if self._env is not None:
                 self._env.close()
-            self.get_logger().info(f"building LIBERO env {suite}/{task} ({key[2]} px)")
-            self._env = LiberoEnv(suite, task, image_size=key[2], cameras=True, seed=key[3], max_steps=max_steps)
+            self.get_logger().info(f"building LIBERO env {suite}/{task} ({key[2]} px, render detail {key[5]})")
+            self._env = LiberoEnv(suite, task, image_size=key[2], cameras=True, seed=key[3], max_steps=max_steps,
+                                  render_detail=key[5])
             self._env_key = key
             self._runner = EpisodeRunner(self._env, suite)
         return self._env

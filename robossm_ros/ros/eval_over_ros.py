@@ -38,6 +38,7 @@ from robossm_ros.models.conditioning import prompt_state, task_language
 from robossm_ros.ros.launcher import Launcher
 from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv
+from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail
 
 MODES = ("lockstep", "realtime")
 COMPARED = ("init_state", "success", "steps", "score")  # fields in-process and over-ROS must share
@@ -75,6 +76,8 @@ class OverRosConfig:
     """Torch device of the policy node."""
     seed: int = 0
     """Simulator reset seed (LiberoEnv)."""
+    render_detail: str = RENDER_DETAIL
+    """What the simulator's cameras draw: full or fast (robossm_ros.sim.render_detail; same physics)."""
     install: str | None = None
     """colcon install base of robossm_ros (default: $ROBOSSM_INSTALL, ./install, or AMENT_PREFIX_PATH)."""
     startup_timeout_s: float = 300.0
@@ -103,6 +106,7 @@ class OverRosConfig:
             raise ValueError("prompt_bags must name at least one bag, directory or glob")
         if self.image_size < 0:
             raise ValueError(f"image_size must be > 0 (or 0: the checkpoint's), got {self.image_size}")
+        check_render_detail(self.render_detail)
 
 
 def resolve_image_size(cfg: OverRosConfig) -> int:
@@ -181,7 +185,7 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
             "autostart": False})  # the orchestrator configures and activates it (lifecycle transitions)
         bridge = launch.start("sim_bridge_node", params={
             "suite": cfg.suite, "task": task, "image_size": image_size, "seed": int(cfg.seed),
-            "max_steps": int(cfg.max_steps), "mode": cfg.mode, "autostart": False,
+            "render_detail": cfg.render_detail, "max_steps": int(cfg.max_steps), "mode": cfg.mode, "autostart": False,
             "init_state": int(inits[0]), "policy_reset_service": "/policy_node/reset"})
         with Orchestrator(launch.domain_id, [policy, bridge], cfg.video_dir) as orch:
             t0 = time.monotonic()
@@ -193,7 +197,8 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
                 outcomes.append(out)
                 # at once, as the in-process evaluation does: a run killed later keeps this episode
                 append_jsonl(episodes_path, {"how": "ros", "task": task, "checkpoint": cfg.checkpoint,
-                                             "prompt": bags, "mode": cfg.mode, "gamma": cfg.gamma, **out})
+                                             "prompt": bags, "mode": cfg.mode, "gamma": cfg.gamma,
+                                             "render_detail": cfg.render_detail, **out})
                 progress(f"episode {k + 1}/{cfg.episodes} init {init}: success={out['success']} "
                          f"steps={out['steps']} ({out['wall_s']:.1f} s)")
             orch.finish()  # deactivate, then shut the policy node down (it exits)
@@ -216,7 +221,7 @@ def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
     state = prompt_state(policy, prompt, language, gamma=cfg.gamma)
     cfg = replace(cfg, image_size=resolve_image_size(cfg))
     env = LiberoEnv(cfg.suite, task, image_size=cfg.image_size, cameras=True, seed=cfg.seed,
-                    max_steps=cfg.max_steps or None)
+                    max_steps=cfg.max_steps or None, render_detail=cfg.render_detail)
     outcomes = []
     try:
         for k, init in enumerate(resolve_init_states(cfg, bags)):
@@ -310,7 +315,7 @@ def config_from_args(args: argparse.Namespace) -> OverRosConfig:
         prompt_demos=_one(args.prompt_demos, "--prompt-demos"), suite=args.suite, task=args.task,
         episodes=args.episodes, init_state=args.init_state, max_steps=args.max_steps, image_size=args.image_size,
         mode=args.mode, gamma=_one(args.gamma, "--gamma"), device=args.device, seed=args.seed,
-        install=args.install, video_dir=args.video_dir, log_dir=args.log_dir,
+        render_detail=args.render_detail, install=args.install, video_dir=args.video_dir, log_dir=args.log_dir,
         episodes_jsonl=args.episodes_jsonl or (
             str(Path(args.out).with_suffix(".episodes.jsonl")) if args.out else None))
 
@@ -366,7 +371,7 @@ def run_from_args(args: argparse.Namespace) -> int:
 WAY = Way(
     "--over-ros", "the same episodes through sim_bridge_node + policy_node over DDS (the ROS-side harness)",
     add_arguments, frozenset({"checkpoint", "suite", "prompt_demos", "gamma", "episodes", "max_steps", "device",
-                              "seed", "out"}),
+                              "seed", "out", "render_detail"}),
     run_from_args,
     defaults={"suite": "libero_object", "prompt_demos": [0], "gamma": [1.0], "episodes": 1, "max_steps": 0,
               "seed": 0})

@@ -15,6 +15,7 @@ from pathlib import Path
 from robossm_ros.data.episode import IMAGE_SIZE
 from robossm_ros.resources import data_root
 from robossm_ros.sim import suites
+from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS
 from robossm_ros.sim.demos import GenerateConfig, expert_rates, format_generate_table, format_rates_table, generate
 
 
@@ -38,6 +39,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                    help="libero: LIBERO's 50 fixed init states (the evaluation scenes); sampled: "
                         "fresh scenes from the task's placement sampler (indices 1000+), e.g. "
                         "prompt demos of a test task that leave every evaluation scene unused")
+    g.add_argument("--render-detail", choices=RENDER_DETAILS, default=RENDER_DETAIL,
+                   help="what the cameras draw: full (every mesh as shipped) or fast (visual meshes "
+                        "reduced, same physics; see README Rendering); recorded in each bag")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--json", type=Path, default=None, help="also write the per-task table as JSON")
     g.set_defaults(func=_generate)
@@ -63,7 +67,7 @@ def _generate(args) -> int:
         cfg = GenerateConfig(suite=args.suite, out=args.out, per_task=args.per_task,
                              tasks=args.tasks, split=args.split, workers=args.workers,
                              image_size=args.image_size, seed=args.seed,
-                             scenes=args.scenes)
+                             scenes=args.scenes, render_detail=args.render_detail)
     except (KeyError, ValueError) as exc:
         print(f"robossm demos generate: {exc}", file=sys.stderr)
         return 2
@@ -73,14 +77,15 @@ def _generate(args) -> int:
     print(format_generate_table(stats))
     written = sum(s.written for s in stats)
     print(f"wrote {written} demos in {wall:.1f} s ({60 * written / wall if wall else 0:.2f} "
-          f"demos/min, {cfg.workers} worker(s), {cfg.image_size} px) under {cfg.out / cfg.suite}")
+          f"demos/min, {cfg.workers} worker(s), {cfg.image_size} px, render detail {cfg.render_detail}) "
+          f"under {cfg.out / cfg.suite}")
     for s in stats:
         for note in s.notes:
             print(f"note: {note}")
     if args.json:
         _write_json(args.json, {"suite": cfg.suite, "wall_s": wall, "workers": cfg.workers,
                                 "image_size": cfg.image_size, "seed": cfg.seed,
-                                "tasks": [_row(s) for s in stats]})
+                                "render_detail": cfg.render_detail, "tasks": [_row(s) for s in stats]})
     short = [s.task for s in stats if s.existing + s.written < cfg.per_task]
     if short:
         print(f"fewer than {cfg.per_task} demos for: {short}", file=sys.stderr)

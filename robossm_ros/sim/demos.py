@@ -36,6 +36,7 @@ from robossm_ros.data.contract import load_contract
 from robossm_ros.data.episode import IMAGE_SIZE, Episode, EpisodeInfo, ObjectPoses, check_image_size
 from robossm_ros.sim import suites as _suites
 from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE, LiberoEnv  # cheap: libero loads on first env
+from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail
 from robossm_ros.workers import die_with_parent
 
 
@@ -190,7 +191,8 @@ def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str) -
         actions=np.asarray(actions, dtype=np.float64),
         stamps_ns=np.arange(T, dtype=np.int64) * load_contract().period_ns,
         info=EpisodeInfo(suite=suite, task=env.task_name, language=env.language,
-                         init_state_index=int(init_state_index), success=True),
+                         init_state_index=int(init_state_index), success=True,
+                         render_detail=env.render_detail if env.cameras else ""),
         object_poses=ObjectPoses(object_names, poses),
     ).validate(source=f"{suite}/{env.task_name}/demo_{init_state_index:03d}")
 
@@ -199,14 +201,14 @@ def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str) -
 _ENV = None  # this process's simulator, reused across jobs of the same task
 
 
-def _env_for(suite: str, task: str, image_size: int, cameras: bool):
+def _env_for(suite: str, task: str, image_size: int, cameras: bool, render_detail: str):
     global _ENV
-    key = (suite, task, image_size, cameras)
+    key = (suite, task, image_size, cameras, render_detail)
     if _ENV is not None and _ENV[0] == key:
         return _ENV[1]
     if _ENV is not None:
         _ENV[1].close()
-    env = LiberoEnv(suite, task, image_size=image_size, cameras=cameras)
+    env = LiberoEnv(suite, task, image_size=image_size, cameras=cameras, render_detail=render_detail)
     _ENV = (key, env)
     return env
 
@@ -226,7 +228,7 @@ class AttemptResult:
 
 def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_size: int = IMAGE_SIZE,
                 out: str | None = None, writer: Callable | None = None,
-                cameras: bool = True) -> AttemptResult:
+                cameras: bool = True, render_detail: str = RENDER_DETAIL) -> AttemptResult:
     """One expert attempt; with ``out`` set, a success is re-rendered and written as a bag.
 
     Runs in a worker process (or inline). ``writer(path, episode)`` defaults to
@@ -235,7 +237,7 @@ def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_s
     from robossm_ros.sim.experts import expert_for, run_expert  # deferred: the experts import mujoco
 
     t0 = time.perf_counter()
-    env = _env_for(suite, task, image_size, cameras and out is not None)
+    env = _env_for(suite, task, image_size, cameras and out is not None, render_detail)
     if env.cameras:
         env.set_rendering(False)
     rollout = run_expert(env, expert_for(env), init_state_index,
@@ -295,6 +297,8 @@ class GenerateConfig:
     """``libero``: LIBERO's 50 fixed init states (0..49), the scenes evaluation starts from;
     ``sampled``: fresh scenes from the task's placement sampler (indices 1000, 1001, ...), e.g.
     for prompt demonstrations of a test task that leave all 50 evaluation scenes unused."""
+    render_detail: str = RENDER_DETAIL
+    """What the cameras draw (robossm_ros.sim.render_detail): full or fast; recorded in each bag."""
 
     def scene(self, k: int) -> int:
         """The scene index of the k-th candidate (0-based) of a task."""
@@ -324,6 +328,7 @@ class GenerateConfig:
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         self.image_size = check_image_size(self.image_size)
+        self.render_detail = check_render_detail(self.render_detail)
 
 
 @dataclass
@@ -423,7 +428,7 @@ def generate(cfg: GenerateConfig, writer: Callable | None = None, progress: bool
                     if s["next"] >= cfg.max_init_states:
                         break
                     f = runner.submit(run_attempt, cfg.suite, t, cfg.scene(s["next"]), cfg.seed,
-                                      cfg.image_size, str(cfg.out), writer)
+                                      cfg.image_size, str(cfg.out), writer, render_detail=cfg.render_detail)
                     flight[f] = t
                     s["next"] += 1
                     s["flight"] += 1

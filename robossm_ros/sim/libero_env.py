@@ -23,6 +23,7 @@ import numpy as np
 
 from robossm_ros.data.episode import ACTION_DIM, IMAGE_SIZE, check_image_size
 from robossm_ros.sim import suites as _suites
+from robossm_ros.sim.render_detail import RENDER_DETAIL, RenderStats, apply_render_detail, check_render_detail
 from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
 
 # LIBERO's camera names for the project's two cameras ("agentview", "wrist").
@@ -87,15 +88,19 @@ class LiberoEnv:
             uses ``seed + i`` so it is reproducible.
         settle_steps: no-op steps after setting an init state (not counted as episode steps).
         max_steps: episode length limit; default the suite's ``max_steps``.
+        render_detail: what the cameras draw, ``full`` or ``fast`` (:mod:`robossm_ros.sim.render_detail`;
+            physics is the same under both).
 
     Raises:
         KeyError: unknown suite or task.
-        ValueError: bad image size / settle steps / max steps.
+        ValueError: bad image size / settle steps / max steps / render detail.
     """
 
     def __init__(self, suite: str, task_name: str, image_size: int = IMAGE_SIZE, cameras: bool = True,
-                 seed: int = 0, settle_steps: int = 20, max_steps: int | None = None):
+                 seed: int = 0, settle_steps: int = 20, max_steps: int | None = None,
+                 render_detail: str = RENDER_DETAIL):
         image_size = check_image_size(image_size)
+        self.render_detail = check_render_detail(render_detail)
         if settle_steps < 0:
             raise ValueError(f"settle_steps must be >= 0, got {settle_steps}")
         self.suite = suite
@@ -114,6 +119,8 @@ class LiberoEnv:
         self._env = None  # LIBERO ControlEnv, built on first use
         self._t = -1  # episode step; -1 until reset()
         self._render = self.cameras  # cameras built and currently rendered
+        self._detailed_sim = None  # the MjSim whose renderer has render_detail's meshes
+        self.render_stats: RenderStats | None = None  # set when an env with cameras is built
         self.init_state_index = -1
 
     # ------------------------------------------------------------------ properties
@@ -193,9 +200,25 @@ class LiberoEnv:
         )
         with _quiet():
             self._env = ControlEnv(**kwargs)
+        self._apply_render_detail()
         if self.cameras and not self._render:
             self.set_rendering(False)
         return self._env
+
+    def _make_current(self) -> None:
+        """Make this env's GL context the current one before it renders. robosuite renders into
+        whichever context is current, and with several envs in one process (the evaluation's worker,
+        the benchmark) that is the last one built: another scene's meshes, or another render detail."""
+        if self._render:
+            self._env.env.sim._render_context_offscreen.gl_ctx.make_current()
+
+    def _apply_render_detail(self) -> None:
+        """Give the renderer of the current compiled model its meshes (once per model: a hard reset
+        would compile a new one)."""
+        sim = self._env.env.sim
+        if self.cameras and sim is not self._detailed_sim:
+            self.render_stats = apply_render_detail(sim, self.render_detail, list(_LIBERO_CAMERAS.values()))
+            self._detailed_sim = sim
 
     # ------------------------------------------------------------------ episode
     def reset(self, init_state_index: int) -> dict:
@@ -228,6 +251,7 @@ class LiberoEnv:
             env.reset()
         finally:
             np.random.set_state(saved)
+        self._apply_render_detail()
         # robosuite's gripper integrates its command in ``current_action``, which a soft reset
         # keeps: left alone, the settle steps would start from wherever the last episode left the
         # gripper (~1e-4 m of finger travel). Zero it as a fresh env has it, so every start
@@ -274,6 +298,7 @@ class LiberoEnv:
         a = validate_action(action)
         if self._t < 0:
             raise RuntimeError(f"{self.task_name}: call reset(init_state_index) before step()")
+        self._make_current()
         raw_obs = self._env.step(a)[0]
         self._t += 1
         success = self.check_success()
@@ -331,7 +356,10 @@ class LiberoEnv:
         raw = self._build().env
         obs = None
         if self._render:
-            obs = raw_obs if raw_obs is not None else raw._get_observations(force_update=True)
+            if raw_obs is None:
+                self._make_current()
+                raw_obs = raw._get_observations(force_update=True)
+            obs = raw_obs
         sim, robot = raw.sim, raw.robots[0]
         out = {
             "joint_pos": np.array(sim.data.qpos[robot._ref_joint_pos_indexes], dtype=np.float64),
@@ -388,6 +416,7 @@ class LiberoEnv:
             with contextlib.suppress(Exception):
                 self._env.close()
             self._env = None
+        self._detailed_sim = None
         self._t = -1
         self._render = self.cameras
 
@@ -399,7 +428,7 @@ class LiberoEnv:
 
     def __repr__(self) -> str:
         return (f"LiberoEnv(suite={self.suite!r}, task_name={self.task_name!r}, "
-                f"image_size={self.image_size}, cameras={self.cameras})")
+                f"image_size={self.image_size}, cameras={self.cameras}, render_detail={self.render_detail!r})")
 
 
 def validate_action(action) -> np.ndarray:

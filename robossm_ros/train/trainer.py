@@ -26,6 +26,7 @@ import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
+from robossm_ros.data.bag_read import bag_render_detail
 from robossm_ros.models.checkpoint import PRETRAINED_PREFIX, load_policy, save_policy
 from robossm_ros.models.language import embed_tasks
 from robossm_ros.models.normalization import normalization_from_arrays
@@ -146,6 +147,9 @@ class Trainer:
             self.cache = build_cache(cfg.bags, cache_dir, cfg.image_size, quiet=True)
         tasks = cfg.tasks or self.cache.tasks
         self.train_eps, self.val_eps = split_episodes(self.cache, tasks, cfg.val_demos)
+        # which simulator renderer made the training images (bag metadata; "" = not recorded)
+        self.render_details = sorted({bag_render_detail(self.cache.episodes[i].bag)
+                                      for i in self.train_eps + self.val_eps})
         # from the training episodes only, std floored (a constant axis would divide by zero)
         self.stats = normalization_from_arrays([self.cache.frames(i)["proprio"] for i in self.train_eps],
                                                [self.cache.frames(i)["actions"] for i in self.train_eps],
@@ -224,7 +228,8 @@ class Trainer:
         """Write the checkpoint (weights, config, optimiser) to last.tmp, then swap it in for last."""
         if self.rank != 0:
             return
-        extra = {"train_config": recorded_config(self.cfg), "train_prompt_demos": self.cfg.prompt_demos,
+        extra = {"train_config": recorded_config(self.cfg) | {"render_detail": self.render_details},
+                 "train_prompt_demos": self.cfg.prompt_demos,
                  "epoch": self.epoch, "step": self.step, "metrics": metrics,
                  "train_tasks": sorted({self.cache.episodes[i].task for i in self.train_eps}),
                  "cache_fingerprint": self.cache.fingerprint,

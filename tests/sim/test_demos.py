@@ -41,7 +41,7 @@ def _fake_attempt(fail):
     """A stand-in for the simulator job: fails on the given (task, init) pairs, else 'writes'."""
     calls = []
 
-    def run(suite, task, init, seed, image_size=64, out=None, writer=None, cameras=True):
+    def run(suite, task, init, seed, image_size=64, out=None, writer=None, cameras=True, **settings):
         calls.append((task, init))
         if (task, init) in fail:
             return AttemptResult(task, init, False, 280)
