@@ -15,6 +15,7 @@ latest message at or before each step. Bags without it read with ``Episode.objec
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -22,7 +23,7 @@ import numpy as np
 
 from robossm_ros.data.bag_format import BagError
 from robossm_ros.data.bag_messages import _load_metadata, bag_location, open_reader, read_messages, select_connections
-from robossm_ros.data.bag_write import RENDER_DETAIL_KEY
+from robossm_ros.data.bag_write import GENERATION_KEY, RENDER_DETAIL_KEY
 from robossm_ros.data.contract import IMAGE_ROLES, REQUIRED_ROLES, TopicMap, load_contract
 from robossm_ros.data.episode import JOINT_DIM, Episode, EpisodeInfo, ObjectPoses
 
@@ -199,11 +200,25 @@ def info_from_msg(m) -> EpisodeInfo:
                        init_state_index=int(m.init_state_index), success=bool(m.success))
 
 
+def _custom(meta: dict | None, key: str) -> str:
+    custom = (meta or {}).get("custom_data")
+    value = custom.get(key, "") if isinstance(custom, dict) else ""
+    return value if isinstance(value, str) else ""
+
+
 def render_detail_of(meta: dict | None) -> str:
     """The renderer a bag's metadata.yaml records (``custom_data``), "" if none."""
-    custom = (meta or {}).get("custom_data")
-    value = custom.get(RENDER_DETAIL_KEY, "") if isinstance(custom, dict) else ""
-    return value if isinstance(value, str) else ""
+    return _custom(meta, RENDER_DETAIL_KEY)
+
+
+def generation_of(meta: dict | None) -> dict:
+    """How a generated demo was made, as its metadata.yaml records it ({} if it does not, or not as a
+    JSON object: the record is informative, never needed to read the demo)."""
+    try:
+        value = json.loads(_custom(meta, GENERATION_KEY) or "{}")
+    except ValueError:
+        return {}
+    return value if isinstance(value, dict) else {}
 
 
 def bag_render_detail(path: str | Path) -> str:
@@ -216,8 +231,8 @@ def bag_render_detail(path: str | Path) -> str:
     return render_detail_of(_load_metadata(loc) if loc.is_dir() else None)
 
 
-def _with_render_detail(info: EpisodeInfo, meta: dict | None) -> EpisodeInfo:
-    return replace(info, render_detail=render_detail_of(meta))
+def _with_metadata(info: EpisodeInfo, meta: dict | None) -> EpisodeInfo:
+    return replace(info, render_detail=render_detail_of(meta), generation=generation_of(meta))
 
 
 def read_episode(path: str | Path, topics: TopicMap | None = None, info: EpisodeInfo | None = None,
@@ -271,7 +286,7 @@ def read_episode(path: str | Path, topics: TopicMap | None = None, info: Episode
                  joint_pos=np.ascontiguousarray(proprio[:, :JOINT_DIM]),
                  gripper=np.ascontiguousarray(proprio[:, JOINT_DIM:]),
                  actions=actions[idx["action"]], stamps_ns=stamps.astype(np.int64),
-                 info=info if info is not None else _with_render_detail(_decode_info(streams) or EpisodeInfo(), meta),
+                 info=info if info is not None else _with_metadata(_decode_info(streams) or EpisodeInfo(), meta),
                  object_poses=_decode_object_poses(streams, loc, stamps.astype(np.int64), pairing))
     try:
         return ep.validate(source=str(loc))

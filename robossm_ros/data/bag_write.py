@@ -1,6 +1,7 @@
 """Writing: one Episode as one rosbag2 bag directory (MCAP, zstd chunks, metadata.yaml v9), atomically."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -20,6 +21,7 @@ from robossm_ros.data.episode import Episode
 FORMAT_KEY = "robossm_ros.format"
 FORMAT_VALUE = "demo-bag-1"
 RENDER_DETAIL_KEY = "robossm_ros.render_detail"  # which simulator renderer made the images (EpisodeInfo.render_detail)
+GENERATION_KEY = "robossm_ros.generation"  # JSON: how a generated demo was made (EpisodeInfo.generation)
 _INFINITE = QosTime(9223372036, 854775807)  # how rosbag2 (Jazzy) writes an infinite QoS duration
 # demo_info is latched so a late subscriber of `ros2 bag play` still gets it. The streams record
 # no QoS profile: players then use rosbag2's default (reliable, volatile, keep last 10), and
@@ -115,6 +117,8 @@ def _write_bag(bagdir: Path, ep: Episode, topics: TopicMap) -> None:
         writer.set_custom_data(CHECKSUM_KEY, tally.checksums())
         if ep.info.render_detail:
             writer.set_custom_data(RENDER_DETAIL_KEY, ep.info.render_detail)
+        if ep.info.generation:
+            writer.set_custom_data(GENERATION_KEY, json.dumps(ep.info.generation, sort_keys=True))
 
 
 def _fsync_tree(path: Path) -> None:

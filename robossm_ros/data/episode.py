@@ -60,6 +60,7 @@ class EpisodeInfo:
     init_state_index: int = -1
     success: bool = True
     render_detail: str = ""  # the simulator renderer that made the images (full, fast); "" = not recorded
+    generation: dict = field(default_factory=dict)  # how a generated demo was made (expert seed, action noise, ...)
 
 
 @dataclass

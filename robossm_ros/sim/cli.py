@@ -15,6 +15,7 @@ from pathlib import Path
 from robossm_ros.data.episode import IMAGE_SIZE
 from robossm_ros.resources import data_root
 from robossm_ros.sim import suites
+from robossm_ros.sim.action_noise import NOISE_SCHEDULES
 from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS
 from robossm_ros.sim.demos import GenerateConfig, expert_rates, format_generate_table, format_rates_table, generate
 
@@ -42,6 +43,15 @@ def register(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--render-detail", choices=RENDER_DETAILS, default=RENDER_DETAIL,
                    help="what the cameras draw: full (every mesh as shipped) or fast (visual meshes "
                         "reduced, same physics; see README Rendering); recorded in each bag")
+    g.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
+                   help="DART: add Gaussian noise of this std (action units, 1 = 5 cm / 0.5 rad per step; "
+                        "0..1) to the arm part of every executed action; the bag records the expert's clean "
+                        "action (default 0: none)")
+    g.add_argument("--noise-schedule", choices=NOISE_SCHEDULES, default="constant",
+                   help="constant: every demo uses SIGMA; uniform: each demo draws its own from U(0, SIGMA)")
+    g.add_argument("--hold-jitter", type=int, default=0, metavar="STEPS",
+                   help="add up to STEPS random steps to each pause of the expert's script, so grasps "
+                        "close at more varied steps (default 0)")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--json", type=Path, default=None, help="also write the per-task table as JSON")
     g.set_defaults(func=_generate)
@@ -67,7 +77,9 @@ def _generate(args) -> int:
         cfg = GenerateConfig(suite=args.suite, out=args.out, per_task=args.per_task,
                              tasks=args.tasks, split=args.split, workers=args.workers,
                              image_size=args.image_size, seed=args.seed,
-                             scenes=args.scenes, render_detail=args.render_detail)
+                             scenes=args.scenes, render_detail=args.render_detail,
+                             action_noise=args.action_noise, noise_schedule=args.noise_schedule,
+                             hold_jitter=args.hold_jitter)
     except (KeyError, ValueError) as exc:
         print(f"robossm demos generate: {exc}", file=sys.stderr)
         return 2
@@ -85,7 +97,9 @@ def _generate(args) -> int:
     if args.json:
         _write_json(args.json, {"suite": cfg.suite, "wall_s": wall, "workers": cfg.workers,
                                 "image_size": cfg.image_size, "seed": cfg.seed,
-                                "render_detail": cfg.render_detail, "tasks": [_row(s) for s in stats]})
+                                "render_detail": cfg.render_detail, "action_noise": cfg.action_noise,
+                                "noise_schedule": cfg.noise_schedule, "hold_jitter": cfg.hold_jitter,
+                                "tasks": [_row(s) for s in stats]})
     short = [s.task for s in stats if s.existing + s.written < cfg.per_task]
     if short:
         print(f"fewer than {cfg.per_task} demos for: {short}", file=sys.stderr)

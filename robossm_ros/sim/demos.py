@@ -35,6 +35,7 @@ from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.contract import load_contract
 from robossm_ros.data.episode import IMAGE_SIZE, Episode, EpisodeInfo, ObjectPoses, check_image_size
 from robossm_ros.sim import suites as _suites
+from robossm_ros.sim.action_noise import ARM_DIMS, ActionNoise
 from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE, LiberoEnv  # cheap: libero loads on first env
 from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail
 from robossm_ros.workers import die_with_parent
@@ -45,10 +46,12 @@ def demo_path(out: str | Path, suite: str, task: str, init_state_index: int) -> 
     return Path(out) / suite / task / f"demo_{init_state_index:03d}"
 
 
-def attempt_rng(seed: int, task: str, init_state_index: int) -> np.random.Generator:
+def attempt_rng(seed: int, task: str, init_state_index: int, stream: str = "") -> np.random.Generator:
     """The expert's randomness for one attempt: depends on (seed, task, init) only, not on the
-    order or the worker that runs it."""
-    return np.random.default_rng([int(seed), zlib.crc32(task.encode()), int(init_state_index)])
+    order or the worker that runs it. ``stream`` names an independent sequence of the same attempt
+    (the action noise), so that adding one leaves the expert's own draws as they were."""
+    key = [int(seed), zlib.crc32(task.encode()), int(init_state_index)]
+    return np.random.default_rng(key + ([zlib.crc32(stream.encode())] if stream else []))
 
 
 def existing_demos(out: str | Path, suite: str, task: str) -> set[int]:
@@ -102,8 +105,9 @@ def clean_stale_temporaries(out: str | Path, suite: str, tasks: list[str],
     return removed
 
 
-def load_failures(out: str | Path, suite: str, task: str, seed: int) -> set[int]:
-    """Init states where the expert already failed with this seed (skipped on resume)."""
+def load_failures(out: str | Path, suite: str, task: str, seed: int | str) -> set[int]:
+    """Init states where the expert already failed with this seed (or :meth:`GenerateConfig.attempts_key`;
+    skipped on resume)."""
     p = Path(out) / suite / task / FAILURES_FILE
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
@@ -112,7 +116,7 @@ def load_failures(out: str | Path, suite: str, task: str, seed: int) -> set[int]
         return set()
 
 
-def save_failures(out: str | Path, suite: str, task: str, seed: int, failed: set[int]) -> None:
+def save_failures(out: str | Path, suite: str, task: str, seed: int | str, failed: set[int]) -> None:
     """Record failed init states (atomic replace, so an interrupted run leaves a valid file)."""
     d = Path(out) / suite / task
     d.mkdir(parents=True, exist_ok=True)
@@ -154,11 +158,18 @@ def _mat_to_quat_xyzw(mat: np.ndarray) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
-def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str) -> Episode:
+def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str,
+                  labels: np.ndarray | None = None, generation: dict | None = None) -> Episode:
     """Re-run ``actions`` from ``init_state_index`` with cameras on and record the Episode.
 
     Also records every object's and fixture's world pose before each action (sorted names) as
     ``Episode.object_poses``: training-only ground truth, never a policy input.
+
+    Args:
+        actions: what the simulator executes, step by step.
+        labels: the actions the Episode records (the expert's clean ones under action noise);
+            default ``actions``.
+        generation: how the demonstration was made, recorded with it (``EpisodeInfo.generation``).
 
     Raises:
         ReplayMismatch: the replay does not succeed at the last action.
@@ -188,11 +199,12 @@ def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str) -
         agentview=np.stack(frames["agentview"]), wrist=np.stack(frames["wrist"]),
         joint_pos=np.stack(frames["joint_pos"]).astype(np.float64),
         gripper=np.stack(frames["gripper"]).astype(np.float64),
-        actions=np.asarray(actions, dtype=np.float64),
+        actions=np.asarray(actions if labels is None else labels, dtype=np.float64),
         stamps_ns=np.arange(T, dtype=np.int64) * load_contract().period_ns,
         info=EpisodeInfo(suite=suite, task=env.task_name, language=env.language,
                          init_state_index=int(init_state_index), success=True,
-                         render_detail=env.render_detail if env.cameras else ""),
+                         render_detail=env.render_detail if env.cameras else "",
+                         generation=dict(generation or {})),
         object_poses=ObjectPoses(object_names, poses),
     ).validate(source=f"{suite}/{env.task_name}/demo_{init_state_index:03d}")
 
@@ -228,11 +240,14 @@ class AttemptResult:
 
 def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_size: int = IMAGE_SIZE,
                 out: str | None = None, writer: Callable | None = None,
-                cameras: bool = True, render_detail: str = RENDER_DETAIL) -> AttemptResult:
+                cameras: bool = True, render_detail: str = RENDER_DETAIL,
+                noise: ActionNoise | None = None, hold_jitter: int = 0) -> AttemptResult:
     """One expert attempt; with ``out`` set, a success is re-rendered and written as a bag.
 
     Runs in a worker process (or inline). ``writer(path, episode)`` defaults to
-    ``robossm_ros.data.bag_write.write_episode``.
+    ``robossm_ros.data.bag_write.write_episode``. Under ``noise`` the simulator executes the expert's
+    action plus noise and the bag records the clean action (the label); the noise drawn for the
+    attempt is recorded in the bag (``EpisodeInfo.generation``).
     """
     from robossm_ros.sim.experts import expert_for, run_expert  # deferred: the experts import mujoco
 
@@ -240,12 +255,19 @@ def run_attempt(suite: str, task: str, init_state_index: int, seed: int, image_s
     env = _env_for(suite, task, image_size, cameras and out is not None, render_detail)
     if env.cameras:
         env.set_rendering(False)
+    noise = noise or ActionNoise()
     rollout = run_expert(env, expert_for(env), init_state_index,
-                         attempt_rng(seed, task, init_state_index))
+                         attempt_rng(seed, task, init_state_index), noise=noise,
+                         noise_rng=attempt_rng(seed, task, init_state_index, stream="action_noise"),
+                         hold_jitter=hold_jitter)
     result = AttemptResult(task, init_state_index, rollout.success, rollout.steps)
     if rollout.success and out is not None:
+        generation = {"expert_seed": int(seed), "action_noise_sigma": round(rollout.noise_sigma, 6),
+                      "action_noise_max": noise.sigma, "noise_schedule": noise.schedule,
+                      "noise_dims": ARM_DIMS, "hold_jitter": int(hold_jitter)}
         try:
-            episode = record_replay(env, rollout.actions, init_state_index, suite)
+            episode = record_replay(env, rollout.applied, init_state_index, suite, labels=rollout.actions,
+                                    generation=generation)
         except ReplayMismatch as exc:
             result.success, result.note = False, str(exc)
         else:
@@ -299,6 +321,24 @@ class GenerateConfig:
     for prompt demonstrations of a test task that leave all 50 evaluation scenes unused."""
     render_detail: str = RENDER_DETAIL
     """What the cameras draw (robossm_ros.sim.render_detail): full or fast; recorded in each bag."""
+    action_noise: float = 0.0
+    """DART-style noise: std of the Gaussian added to the 6 arm components of each executed action
+    (action units, 1 = 5 cm / 0.5 rad per step; in [0, 1]); the bag records the clean expert action."""
+    noise_schedule: str = "constant"
+    """constant: every demo uses ``action_noise``; uniform: each draws its own from U(0, action_noise)."""
+    hold_jitter: int = 0
+    """Up to this many extra steps, at random, added to each pause of the expert's script (steps >= 0)."""
+
+    @property
+    def noise(self) -> ActionNoise:
+        return ActionNoise(self.action_noise, self.noise_schedule)
+
+    def attempts_key(self) -> str:
+        """What an expert attempt's outcome depends on besides the scene: the seed, and the noise and
+        jitter when set (the key of the known failures, so other settings retry those scenes)."""
+        if self.action_noise == 0.0 and self.hold_jitter == 0:
+            return str(self.seed)
+        return f"{self.seed}|noise={self.action_noise}/{self.noise_schedule}|hold={self.hold_jitter}"
 
     def scene(self, k: int) -> int:
         """The scene index of the k-th candidate (0-based) of a task."""
@@ -329,6 +369,9 @@ class GenerateConfig:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         self.image_size = check_image_size(self.image_size)
         self.render_detail = check_render_detail(self.render_detail)
+        self.noise  # noqa: B018  # validates action_noise and noise_schedule (ActionNoise raises)
+        if self.hold_jitter < 0:
+            raise ValueError(f"hold_jitter must be >= 0 steps, got {self.hold_jitter}")
 
 
 @dataclass
@@ -409,7 +452,7 @@ def generate(cfg: GenerateConfig, writer: Callable | None = None, progress: bool
     state = {}
     for t in cfg.tasks:
         have = existing_demos(cfg.out, cfg.suite, t)
-        failed = load_failures(cfg.out, cfg.suite, t, cfg.seed) - have
+        failed = load_failures(cfg.out, cfg.suite, t, cfg.attempts_key()) - have
         stats[t].existing = len(have)
         state[t] = {"have": have, "failed": failed, "next": 0, "flight": 0, "ok": len(have)}
     need_total = sum(max(cfg.per_task - s["ok"], 0) for s in state.values())
@@ -428,7 +471,8 @@ def generate(cfg: GenerateConfig, writer: Callable | None = None, progress: bool
                     if s["next"] >= cfg.max_init_states:
                         break
                     f = runner.submit(run_attempt, cfg.suite, t, cfg.scene(s["next"]), cfg.seed,
-                                      cfg.image_size, str(cfg.out), writer, render_detail=cfg.render_detail)
+                                      cfg.image_size, str(cfg.out), writer, render_detail=cfg.render_detail,
+                                      noise=cfg.noise, hold_jitter=cfg.hold_jitter)
                     flight[f] = t
                     s["next"] += 1
                     s["flight"] += 1
@@ -455,7 +499,7 @@ def generate(cfg: GenerateConfig, writer: Callable | None = None, progress: bool
                     if r.note:
                         st.notes.append(r.note)
                     s["failed"].add(r.init_state_index)
-                    save_failures(cfg.out, cfg.suite, t, cfg.seed, s["failed"])
+                    save_failures(cfg.out, cfg.suite, t, cfg.attempts_key(), s["failed"])
                 bar.set_postfix(task=t[:24], attempts=sum(x.attempts for x in stats.values()))
     finally:
         bar.close()

@@ -239,3 +239,42 @@ def test_pool_workers_end_with_their_parent(tmp_path):
     else:
         os.kill(worker, signal.SIGKILL)
         raise AssertionError("the worker outlived its killed parent")
+
+
+def test_noisy_demo_records_the_clean_expert_action(tmp_path):
+    """DART: the simulator executes expert + noise, the bag records the expert's clean action and how
+    much noise was drawn; replaying the executed actions repeats the attempt; the noise leaves the
+    gripper command and the expert's own random draws alone."""
+    from robossm_ros.data.bag_read import read_episode
+    from robossm_ros.sim.action_noise import ActionNoise
+    from robossm_ros.sim.experts import expert_for, run_expert
+    from robossm_ros.sim.libero_env import LiberoEnv
+
+    noise = ActionNoise(0.3, "constant")
+    with LiberoEnv("libero_object", TASK, cameras=False) as env:
+        rollout = run_expert(env, expert_for(env), 0, demos.attempt_rng(0, TASK, 0), noise=noise,
+                             noise_rng=demos.attempt_rng(0, TASK, 0, stream="action_noise"), hold_jitter=6)
+        assert rollout.success and rollout.noise_sigma == 0.3
+        diff = rollout.executed - rollout.actions
+        assert np.all(diff[:, 6] == 0) and 0.15 < np.std(diff[:, :6][np.abs(rollout.executed[:, :6]) < 1]) < 0.45
+        # replaying what was executed repeats the attempt; the clean labels alone would not be the same run
+        env.reset(0)
+        replay = [env.step(a)[2] for a in rollout.executed]
+        assert replay[-1] and not any(replay[:-1])
+
+    with pytest.raises(ValueError, match=r"sigma must be in \[0, 1\]"):
+        GenerateConfig(suite="libero_object", out=tmp_path, action_noise=1.5)
+    with pytest.raises(ValueError, match="noise schedule"):
+        GenerateConfig(suite="libero_object", out=tmp_path, action_noise=0.2, noise_schedule="ramp")
+    with pytest.raises(ValueError, match="hold_jitter"):
+        GenerateConfig(suite="libero_object", out=tmp_path, hold_jitter=-1)
+    cfg = GenerateConfig(suite="libero_object", out=tmp_path, tasks=[TASK], per_task=1, action_noise=0.3,
+                         hold_jitter=6)
+    assert cfg.attempts_key() == "0|noise=0.3/constant|hold=6" and GenerateConfig(
+        suite="libero_object", out=tmp_path).attempts_key() == "0"
+    (s,) = demos.generate(cfg, progress=False)
+    assert s.written == 1
+    ep = read_episode(demos.demo_path(tmp_path, "libero_object", TASK, 0))
+    np.testing.assert_array_equal(ep.actions, rollout.actions)  # the labels: the clean expert actions
+    assert ep.info.generation == {"expert_seed": 0, "action_noise_sigma": 0.3, "action_noise_max": 0.3,
+                                  "noise_schedule": "constant", "noise_dims": 6, "hold_jitter": 6}

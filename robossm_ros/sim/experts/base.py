@@ -15,6 +15,8 @@ from typing import Callable
 
 import numpy as np
 
+from robossm_ros.sim.action_noise import ActionNoise
+
 # robosuite OSC_POSE maps an action of 1 to this much motion per control step (its output_max).
 OSC_POS_SCALE = 0.05  # m
 OSC_ROT_SCALE = 0.5  # rad
@@ -207,6 +209,11 @@ class Expert(abc.ABC):
         rng: randomness of this demonstration (offsets, speeds, pauses).
     """
 
+    hold_jitter: int = 0
+    """Extra steps, drawn at random up to this many, added to each of the script's pauses (before the
+    descent, after the carry): a grasp then closes at more varied steps (``robossm demos generate
+    --hold-jitter``)."""
+
     def __init__(self, env, rng: np.random.Generator):
         self.env = env
         self.rng = rng
@@ -243,8 +250,9 @@ class PhaseExpert(Expert):
         """Hook after each phase (e.g. drop the rest of the queue to retry a failed grasp)."""
 
     def pause(self, lo: int = 0, hi: int = 4, gripper: float = GRIPPER_OPEN) -> list[Phase]:
-        """A random short hold (0..hi steps), so demonstrations differ in timing."""
-        n = int(self.rng.integers(lo, hi + 1))
+        """A random short hold (lo..hi steps, plus up to ``hold_jitter`` more), so demonstrations
+        differ in timing."""
+        n = int(self.rng.integers(lo, hi + self.hold_jitter + 1))
         return [Phase("pause", None, gripper, min_steps=n, max_steps=n)] if n else []
 
     def act(self, obs: dict) -> np.ndarray:
@@ -272,15 +280,24 @@ class PhaseExpert(Expert):
 class Rollout:
     """What one expert attempt did."""
 
-    actions: np.ndarray  # (T, 7) float64
+    actions: np.ndarray  # (T, 7) float64: the expert's clean actions (the labels)
     success: bool
     steps: int
     goal_progress: list[bool]
+    executed: np.ndarray | None = None  # (T, 7): what the simulator got, if noise made it differ
+    noise_sigma: float = 0.0  # this attempt's action-noise standard deviation
+
+    @property
+    def applied(self) -> np.ndarray:
+        """The actions the simulator executed (replaying them from the same scene repeats the attempt)."""
+        return self.actions if self.executed is None else self.executed
 
 
 def run_expert(env, expert_cls, init_state_index: int, rng: np.random.Generator,
                max_steps: int | None = None,
-               on_step: Callable[[dict, np.ndarray], None] | None = None) -> Rollout:
+               on_step: Callable[[dict, np.ndarray], None] | None = None,
+               noise: ActionNoise | None = None, noise_rng: np.random.Generator | None = None,
+               hold_jitter: int = 0) -> Rollout:
     """Run one expert attempt from an init state until success, give-up or the step limit.
 
     Args:
@@ -289,7 +306,10 @@ def run_expert(env, expert_cls, init_state_index: int, rng: np.random.Generator,
         init_state_index: LIBERO init state.
         rng: the attempt's randomness.
         max_steps: limit (default: the env's).
-        on_step: called with (obs before the action, action) each step (recording).
+        on_step: called with (obs before the action, the expert's action) each step (recording).
+        noise: perturb the executed actions (:class:`ActionNoise`); the labels stay clean.
+        noise_rng: the noise's own randomness (so the expert's draws do not depend on it).
+        hold_jitter: see :attr:`Expert.hold_jitter`.
 
     Returns:
         a :class:`Rollout`; ``success`` is the simulator's own check.
@@ -297,7 +317,11 @@ def run_expert(env, expert_cls, init_state_index: int, rng: np.random.Generator,
     limit = max_steps or env.max_steps
     obs = env.reset(init_state_index)
     expert = expert_cls(env, rng)
-    actions = []
+    _set_hold_jitter(expert, hold_jitter)
+    noise = noise or ActionNoise()
+    noise_rng = noise_rng if noise_rng is not None else np.random.default_rng(0)
+    sigma = noise.demo_sigma(noise_rng)
+    actions, executed = [], []
     success = False
     for _ in range(limit):
         a = expert.act(obs)
@@ -306,8 +330,20 @@ def run_expert(env, expert_cls, init_state_index: int, rng: np.random.Generator,
         if on_step is not None:
             on_step(obs, a)
         actions.append(a)
-        obs, done, success = env.step(a)
+        applied = noise.perturb(a, sigma, noise_rng)
+        executed.append(applied)
+        obs, done, success = env.step(applied)
         if success or done:
             break
     acts = np.array(actions, dtype=np.float64).reshape(-1, 7)
-    return Rollout(acts, bool(success), len(actions), env.goal_progress())
+    done_acts = np.array(executed, dtype=np.float64).reshape(-1, 7)
+    return Rollout(acts, bool(success), len(actions), env.goal_progress(),
+                   executed=None if sigma == 0.0 else done_acts, noise_sigma=sigma)
+
+
+def _set_hold_jitter(expert: Expert, steps: int) -> None:
+    """Give an expert ``steps`` of hold jitter (a :class:`~.sequence.GoalSequence` passes it on to the
+    sub-experts it makes)."""
+    if steps < 0:
+        raise ValueError(f"hold_jitter must be >= 0 steps, got {steps}")
+    expert.hold_jitter = int(steps)

@@ -40,6 +40,7 @@ class GoalSequence(Expert):
                 if self.holds(self.pred):
                     continue
                 self.sub = factory(self.env, self.rng)
+                self.sub.hold_jitter = self.hold_jitter
             a = self.sub.act(obs)
             if not self.sub.done:
                 return a
