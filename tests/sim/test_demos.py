@@ -189,13 +189,14 @@ def test_a_demo_written_meanwhile_by_another_run_is_kept(tmp_path, monkeypatch):
     from robossm_ros.sim import experts
 
     class Rollout:
-        success, steps, actions = True, 3, np.zeros((3, 7))
+        success, steps, actions, noise_sigma = True, 3, np.zeros((3, 7)), 0.0
+        applied = actions
 
     env = type("E", (), {"cameras": False, "set_rendering": lambda self, on: None})()
     monkeypatch.setattr(demos, "_env_for", lambda *a: env)
     monkeypatch.setattr(experts, "expert_for", lambda env: None)
-    monkeypatch.setattr(experts, "run_expert", lambda *a: Rollout())
-    monkeypatch.setattr(demos, "record_replay", lambda *a: "episode")
+    monkeypatch.setattr(experts, "run_expert", lambda *a, **settings: Rollout())
+    monkeypatch.setattr(demos, "record_replay", lambda *a, **settings: "episode")
 
     def lost_the_race(path, episode):
         raise FileExistsError(f"{path}: a bag already exists there")
