@@ -94,6 +94,19 @@ def test_arrows_run_one_way():
     assert not problems, "\n".join(problems)
 
 
+def test_the_nodes_do_not_import_the_evaluation():
+    """A node serves; it needs the observation/action contract (``data.policy_io``), never ``eval``."""
+    files = sorted((ROOT / PACKAGE).rglob("*.py"))
+    known = {module_name(p, ROOT) for p in files}
+    found = []
+    for path in sorted((ROOT / PACKAGE / "nodes").rglob("*.py")):
+        module = module_name(path, ROOT)
+        tree = ast.parse(path.read_text(), filename=str(path))
+        found += [f"{module} imports {t}" for t in sorted(imported(tree, module, path.name == "__init__.py", known))
+                  if t == f"{PACKAGE}.eval" or t.startswith(f"{PACKAGE}.eval.")]
+    assert not found, "\n".join(found)
+
+
 def test_the_check_sees_every_kind_of_import(tmp_path):
     """It must be able to fail: a small package with one wrong arrow of each kind."""
     files = {

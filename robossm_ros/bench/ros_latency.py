@@ -29,7 +29,7 @@ import torch
 
 from robossm_ros.data.bag_discovery import find_bags, read_episodes
 from robossm_ros.data.bag_read import read_episode
-from robossm_ros.eval.rollout import policy_obs
+from robossm_ros.data.policy_io import policy_obs
 from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy
 from robossm_ros.nodes.camera import CameraFit
 from robossm_ros.ros.launcher import Launcher

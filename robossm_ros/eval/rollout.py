@@ -6,38 +6,13 @@ episode: the ROS evaluation (sim_bridge_node + policy_node in lockstep) must rep
 """
 from __future__ import annotations
 
-import hashlib
 import time
 
 import numpy as np
 
+from robossm_ros.data.policy_io import clip_action, policy_obs
 from robossm_ros.eval.grasp import GraspRecorder
 from robossm_ros.sim.suites import episode_score
-
-
-def policy_obs(obs: dict) -> dict:
-    """Simulator observation -> the policy's input dict (no privileged state)."""
-    return {"agentview": obs["agentview"], "wrist": obs["wrist"],
-            "proprio": np.concatenate([obs["joint_pos"], obs["gripper"]])}
-
-
-def clip_action(action: np.ndarray) -> np.ndarray:
-    """Policies regress actions; the controller accepts [-1, 1] only (as LIBERO's demos are)."""
-    return np.clip(np.asarray(action, np.float64), -1.0, 1.0)
-
-
-class ActionDigest:
-    """SHA-256 of the actions a simulator was given, each as it receives it (clipped, float64), so that
-    two rollouts (over ROS and in process) can be compared action for action."""
-
-    def __init__(self):
-        self._h = hashlib.sha256()
-
-    def update(self, action: np.ndarray) -> None:
-        self._h.update(clip_action(action).reshape(-1).tobytes())
-
-    def hexdigest(self) -> str:
-        return self._h.hexdigest()
 
 
 def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float = 1.0,

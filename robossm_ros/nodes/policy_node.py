@@ -79,7 +79,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from robossm_ros.data.episode import CAMERAS
-from robossm_ros.eval.rollout import clip_action, policy_obs
+from robossm_ros.data.policy_io import clip_action, policy_obs
 from robossm_ros.models.checkpoint import load_policy
 from robossm_ros.models.finite import NonFiniteError, checked_step
 from robossm_ros.nodes import convert

@@ -10,7 +10,7 @@ stepper. Evaluation over ROS in lockstep must reproduce the in-process outcomes,
   simulator step; the episode ends on LIBERO's success or at ``max_steps``;
 - the outcome: success, steps taken, score (``robossm_ros.sim.suites.episode_score``: the fraction of
   goal predicates for partial-credit suites, else success) and the SHA-256 of the applied actions
-  (``robossm_ros.eval.rollout.ActionDigest``), so two rollouts can be compared action for action.
+  (``robossm_ros.data.policy_io.ActionDigest``), so two rollouts can be compared action for action.
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from robossm_ros.eval.rollout import ActionDigest, clip_action
+from robossm_ros.data.policy_io import ActionDigest, clip_action
 from robossm_ros.sim.suites import episode_score, uses_partial_credit
 
 

@@ -14,7 +14,7 @@ Publishes (relative names, remappable):
 Subscribes:
   action            sensor_msgs/JointState (names dx..gripper), header.stamp = observation answered;
                     values are clipped to [-1, 1] before stepping, as the in-process evaluator does
-                    (robossm_ros.eval.rollout.clip_action); a non-finite action is dropped
+                    (robossm_ros.data.policy_io.clip_action); a non-finite action is dropped
 Cameras: square, ``image_size`` pixels per side; 0 (the default) = the size of the checkpoint the
 ``checkpoint`` parameter names (what the policy it serves takes), or
 ``robossm_ros.data.episode.IMAGE_SIZE`` when it names none.

@@ -30,7 +30,8 @@ from robossm_ros.data.bag_discovery import find_bags
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.bag_summary import summarize_bag
 from robossm_ros.eval.cli import Way
-from robossm_ros.eval.rollout import ActionDigest, run_episode
+from robossm_ros.data.policy_io import ActionDigest
+from robossm_ros.eval.rollout import run_episode
 from robossm_ros.eval.runner import language_of
 from robossm_ros.jsonl import append_jsonl
 from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy, resolve_checkpoint

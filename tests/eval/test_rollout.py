@@ -4,7 +4,7 @@ import hashlib
 
 import numpy as np
 
-from robossm_ros.eval.rollout import ActionDigest, clip_action
+from robossm_ros.data.policy_io import ActionDigest, clip_action
 from robossm_ros.nodes.rollout import EpisodeRunner
 from robossm_ros.ros.eval_over_ros import _ActionDigest
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from robossm_ros.data.bag_discovery import read_episodes
-from robossm_ros.eval.rollout import policy_obs
+from robossm_ros.data.policy_io import policy_obs
 from robossm_ros.models.checkpoint import load_policy, pretrained_names, read_checkpoint_info
 from robossm_ros.sim import suites
 

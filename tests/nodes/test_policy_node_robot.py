@@ -83,7 +83,7 @@ def _reference(ckpt, bags, frames):
     import torch
 
     from robossm_ros.data.bag_read import read_episode
-    from robossm_ros.eval.rollout import clip_action, policy_obs
+    from robossm_ros.data.policy_io import clip_action, policy_obs
     from robossm_ros.models.checkpoint import load_policy
 
     threads = torch.get_num_threads()

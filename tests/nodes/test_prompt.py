@@ -6,7 +6,7 @@ import pytest
 
 from robossm_ros.data.bag_format import BagError
 from robossm_ros.data.bag_read import read_episode
-from robossm_ros.eval.rollout import policy_obs
+from robossm_ros.data.policy_io import policy_obs
 from robossm_ros.models.checkpoint import load_policy
 from robossm_ros.nodes.prompt import PromptManager
 
