@@ -204,5 +204,7 @@ class CameraFit:
             return np.array(out)
         except FrameError:
             raise
+        except Image.DecompressionBombError as exc:  # the header claims far more pixels than any camera has
+            raise FrameError(f"format {fmt!r}: a {kind} frame larger than {MAX_PIXELS} pixels ({exc})") from None
         except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
             raise FrameError(f"format {fmt!r}: {kind} data does not decode ({type(exc).__name__}: {exc})") from exc

@@ -18,6 +18,7 @@ Callers log it and drop the message; a node never dies of one bad message.
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -261,3 +262,25 @@ def msg_to_action(msg: JointState, topic: str) -> np.ndarray:
         ConversionError: an action name missing, length mismatch, non-finite value.
     """
     return _by_name(msg, topic, wire_contract().action_names)
+
+
+MAX_ANNOUNCEMENT_CHARS = 4096
+"""The sim bridge's episode announcement is ~200 characters of flat JSON; anything far longer is not one."""
+
+
+def parse_episode_announcement(text: str) -> tuple[dict, tuple]:
+    """The sim bridge's latched ``episode`` message: ``(its JSON object, (episode, first_stamp_ns))``.
+
+    Raises:
+        ValueError: one line naming what was expected and the start of what came (text too long to be an
+            announcement, not JSON, nested too deep, not an object, no ``episode`` field).
+    """
+    shown = repr(text[:80]) + ("..." if len(text) > 80 else "")
+    if len(text) > MAX_ANNOUNCEMENT_CHARS:
+        raise ValueError(f"expected JSON with an 'episode' field of at most {MAX_ANNOUNCEMENT_CHARS} characters, "
+                         f"got {len(text)} characters: {shown}")
+    try:
+        info = json.loads(text)
+        return info, (info["episode"], info.get("first_stamp_ns"))
+    except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+        raise ValueError(f"expected JSON with an 'episode' field, got {shown} ({type(exc).__name__})") from None

@@ -30,6 +30,9 @@ CONTROL_RATE_HZ = (1.0, 1000.0)
 """Accepted control rates: below 1 Hz a robot is not being controlled (0.001 Hz used to be accepted: the
 node went silent for 1000 s); above 1 kHz no policy step fits."""
 DIAGNOSTICS_PERIOD_S = (0.01, 3600.0)
+MAX_OBS_AGE_S = 3600.0
+"""The oldest input an answer may come from: beyond an hour an observation is no robot's present (and
+``inf`` would overflow the nanosecond clock)."""
 
 # rcl_interfaces/ParameterType names -> how a user would say them
 TYPE_WORDS = {
@@ -94,7 +97,7 @@ def parameters() -> tuple[ParamSpec, ...]:
                   "prompt bag's"),
         ParamSpec("gamma", 1.0, "run", "test-time beta-scaling, in (0, 1]"),
         ParamSpec("control_rate_hz", float(c.control_rate_hz), "run", "realtime control rate, in [1, 1000] Hz"),
-        ParamSpec("max_obs_age_s", 0.5, "run", "realtime: no action from an input older than this (s)"),
+        ParamSpec("max_obs_age_s", 0.5, "run", f"realtime: no action from an input older than this (s, at most {MAX_OBS_AGE_S:g})"),
         ParamSpec("record_max_steps", 5000, "run", "cap on a live recording, in control steps"),
         ParamSpec("diagnostics_period_s", 1.0, "run", "diagnostics period, in [0.01, 3600] s"),
     ]
@@ -144,8 +147,8 @@ def validate_parameter(name: str, value) -> str | None:
         return f"control_rate_hz must be in [{CONTROL_RATE_HZ[0]:g}, {CONTROL_RATE_HZ[1]:g}] Hz, got {value!r}"
     if name == "gamma" and not (_number(value) and 0 < value <= 1):
         return f"gamma (beta-scaling) must be in (0, 1], got {value!r}"
-    if name == "max_obs_age_s" and not (_number(value) and value > 0):
-        return f"max_obs_age_s must be > 0, got {value!r}"
+    if name == "max_obs_age_s" and not (_number(value) and 0 < value <= MAX_OBS_AGE_S):
+        return f"max_obs_age_s must be in (0, {MAX_OBS_AGE_S:g}] s, got {value!r}"
     if name == "mode" and value not in MODES:
         return f"mode must be one of {MODES}, got {value!r}"
     if name == "torch_threads" and not (isinstance(value, int) and value >= 0):

@@ -62,7 +62,6 @@ nothing) and a refusal names the parameter and what it expects.
 from __future__ import annotations
 
 import gc
-import json
 import sys
 import time
 import traceback
@@ -454,11 +453,9 @@ class PolicyNode(LifecycleNode):
 
     def _on_episode(self, msg: String) -> None:
         try:
-            info = json.loads(msg.data)
-            episode = (info["episode"], info.get("first_stamp_ns"))
-        except (ValueError, KeyError, TypeError) as exc:
-            self.get_logger().warning(f"episode: expected JSON with an 'episode' field, got {msg.data!r} "
-                                      f"({exc})", throttle_duration_sec=5.0)
+            info, episode = convert.parse_episode_announcement(msg.data)
+        except ValueError as exc:
+            self.get_logger().warning(f"episode: {exc}", throttle_duration_sec=5.0)
             return
         if episode == self._episode_id:
             return

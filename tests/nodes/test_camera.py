@@ -169,3 +169,18 @@ def test_missing_joints_are_all_named():
     with pytest.raises(ConversionError, match=r"joint_states: field 'name' lacks \['panda_joint3', "
                                               r"'panda_finger_joint2'\]"):
         convert.joint_state_to_arrays(msg, "joint_states", names)
+
+
+def test_a_compressed_frame_whose_header_claims_a_huge_image_is_one_frame_error():
+    """A 69-byte PNG whose header says 20000 x 10000: Pillow's own decompression-bomb check fires first,
+    and must become the node's one-line frame error (it used to escape and kill the node)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 20000, 10000, 8, 2, 0, 0, 0))
+           + chunk(b"IDAT", zlib.compress(b"")) + chunk(b"IEND", b""))
+    with pytest.raises(ConversionError, match=r"cam/c: .*png frame larger than"):
+        convert.camera_msg_to_array(CompressedImage(format="png", data=png), "cam/c", CameraFit((48, 48)))

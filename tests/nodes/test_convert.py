@@ -90,3 +90,14 @@ def test_stamps():
     assert convert.stamp_to_ns(convert.ns_to_stamp(3 * 10**9 + 7)) == 3 * 10**9 + 7
     with pytest.raises(ValueError):
         convert.ns_to_stamp(-1)
+
+
+def test_episode_announcements_that_are_not_one_are_one_line_errors():
+    info, key = convert.parse_episode_announcement('{"episode": 3, "first_stamp_ns": 50}')
+    assert key == (3, 50) and info["episode"] == 3
+    for bad, why in (("[" * 100000 + "]" * 100000, "at most 4096 characters"),
+                     ("[" * 2000 + "]" * 2000, "RecursionError"), ("not json", "JSONDecodeError"),
+                     ("[1, 2]", "TypeError"), ('{"mode": "lockstep"}', "KeyError"), ("7", "TypeError")):
+        with pytest.raises(ValueError, match=why) as exc:
+            convert.parse_episode_announcement(bad)
+        assert len(str(exc.value)) < 250

@@ -87,3 +87,9 @@ def test_help_prints_usage_and_exits_without_starting_dds(ros_install):
         res = subprocess.run([str(exe), "--help"], env=env, capture_output=True, text=True, timeout=120,
                              cwd=os.path.dirname(exe))
         assert res.returncode == 0 and res.stdout.startswith(f"usage: {module}"), res.stderr[-2000:]
+
+
+def test_max_obs_age_is_finite_and_bounded():
+    assert validate_parameter("max_obs_age_s", 0.5) is None
+    for bad in (float("inf"), 1e300, 0.0, -1.0, float("nan")):
+        assert "max_obs_age_s must be in (0, 3600] s" in validate_parameter("max_obs_age_s", bad)
