@@ -369,7 +369,7 @@ class GenerateConfig:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         self.image_size = check_image_size(self.image_size)
         self.render_detail = check_render_detail(self.render_detail)
-        self.noise  # noqa: B018  # validates action_noise and noise_schedule (ActionNoise raises)
+        ActionNoise(self.action_noise, self.noise_schedule)  # raises naming a bad sigma or schedule
         if self.hold_jitter < 0:
             raise ValueError(f"hold_jitter must be >= 0 steps, got {self.hold_jitter}")
 
