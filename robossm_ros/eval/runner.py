@@ -111,9 +111,9 @@ def _init_worker(threads: int, parent_pid: int | None = None) -> None:
 
 
 def _job(args) -> tuple[int, dict]:
-    job_id, point, episode, init_state, prompt_bags, image_size, max_steps, device, partial, media = args
+    job_id, point, episode, init_state, prompt_bags, image_size, max_steps, render_detail, device, partial, media = args
     policy = _policy(point.checkpoint, device)
-    env = _env(point.suite, point.task, image_size, max_steps, media["render_detail"])
+    env = _env(point.suite, point.task, image_size, max_steps, render_detail)
     state = _prompt_state(point, prompt_bags, device)
     frames = [] if media.get("video") else None
     trace = [] if media.get("tsne") else None
@@ -204,8 +204,8 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
     if threads is None:
         threads = max(1, (os.cpu_count() or 1) // max(1, workers))
     media_dir = str(Path(results).parent)
-    payload = [(j, p, e, i, pr, s, max_steps, device, partial_credit,
-                {"video": e < videos, "tsne": e < tsne, "dir": media_dir, "render_detail": render_detail})
+    payload = [(j, p, e, i, pr, s, max_steps, render_detail, device, partial_credit,
+                {"video": e < videos, "tsne": e < tsne, "dir": media_dir})
                for j, (p, e, i, pr, s) in enumerate(jobs)]
     bar = tqdm(total=len(payload), desc="eval episodes", unit="ep", disable=quiet)
     ckpt_hash = {}

@@ -67,7 +67,7 @@ from robossm_ros.nodes.spin import spin_node
 from robossm_ros.nodes.sync import RateMeter, RollingStats
 from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv  # LIBERO itself loads when the first env is built
-from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS
+from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS, check_render_detail
 
 MODES = ("lockstep", "realtime")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -112,8 +112,11 @@ def _validate(params) -> str | None:
         v = p.value
         if p.name == "mode" and v not in MODES:
             return f"mode must be one of {MODES}, got {v!r}"
-        if p.name == "render_detail" and v not in RENDER_DETAILS:
-            return f"render_detail must be one of {RENDER_DETAILS}, got {v!r}"
+        if p.name == "render_detail":
+            try:
+                check_render_detail(v)
+            except ValueError as exc:
+                return str(exc)
         if p.name in ("control_rate_hz", "resend_s", "policy_reset_timeout_s") and not (isinstance(v, (int, float)) and v > 0):
             return f"{p.name} must be > 0, got {v!r}"
         if p.name == "image_size" and v != 0:

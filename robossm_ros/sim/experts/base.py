@@ -316,8 +316,10 @@ def run_expert(env, expert_cls, init_state_index: int, rng: np.random.Generator,
     """
     limit = max_steps or env.max_steps
     obs = env.reset(init_state_index)
+    if hold_jitter < 0:
+        raise ValueError(f"hold_jitter must be >= 0 steps, got {hold_jitter}")
     expert = expert_cls(env, rng)
-    _set_hold_jitter(expert, hold_jitter)
+    expert.hold_jitter = int(hold_jitter)  # a GoalSequence passes it on to the sub-experts it makes
     noise = noise or ActionNoise()
     noise_rng = noise_rng if noise_rng is not None else np.random.default_rng(0)
     sigma = noise.demo_sigma(noise_rng)
@@ -339,11 +341,3 @@ def run_expert(env, expert_cls, init_state_index: int, rng: np.random.Generator,
     done_acts = np.array(executed, dtype=np.float64).reshape(-1, 7)
     return Rollout(acts, bool(success), len(actions), env.goal_progress(),
                    executed=None if sigma == 0.0 else done_acts, noise_sigma=sigma)
-
-
-def _set_hold_jitter(expert: Expert, steps: int) -> None:
-    """Give an expert ``steps`` of hold jitter (a :class:`~.sequence.GoalSequence` passes it on to the
-    sub-experts it makes)."""
-    if steps < 0:
-        raise ValueError(f"hold_jitter must be >= 0 steps, got {steps}")
-    expert.hold_jitter = int(steps)
