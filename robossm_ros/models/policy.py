@@ -86,6 +86,8 @@ class PolicyConfig:
             raise ValueError(f"{source}: missing {cls.__name__} field(s) {missing}")
         enc = d["encoder"]
         enc_names = {f.name for f in fields(EncoderConfig)}
+        if isinstance(enc, Mapping):
+            enc = {**EncoderConfig.OPTIONAL, **enc}  # a checkpoint written before a field existed
         if not isinstance(enc, Mapping) or set(enc) != enc_names:
             got = sorted(enc) if isinstance(enc, Mapping) else type(enc).__name__
             raise ValueError(f"{source}: field 'encoder' must have keys {sorted(enc_names)}, got {got}")
@@ -306,6 +308,12 @@ class SequencePolicy(nn.Module):
             loss = loss + aux_loss.to(loss.dtype)
             metrics.update(aux_metrics)
         return loss, metrics
+
+    def embed(self, batch: Mapping) -> torch.Tensor:
+        """Per-frame embedding (B, T, d_model) of "agentview", "wrist", "proprio" (and "language" if used):
+        the observation encoder alone, before the backbone (what frame-level encoder training fits)."""
+        self._check_batch(batch, need_actions=False)
+        return self._embed(batch["agentview"], batch["wrist"], batch["proprio"], batch.get("language"))
 
     def encode(self, batch: Mapping) -> torch.Tensor:
         """Per-step latent features: the backbone's output (B, T, d_model) before the action head.

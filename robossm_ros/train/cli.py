@@ -9,14 +9,18 @@ from dataclasses import MISSING, fields
 from robossm_ros.models.registry import MODEL_NAMES
 from robossm_ros.sim.suites import list_tasks
 from robossm_ros.train.config import TrainConfig
+from robossm_ros.train.pretrain import EncoderPretrainer
 from robossm_ros.train.trainer import Trainer
 
 _HELP = {
+    "stage": "policy (prompt + query sequences) or encoder (frame-level pre-training of the observation "
+             "encoder on the bags' object poses; --batch-size then counts frames)",
     "bags": "demo bag directories (searched recursively)",
     "out": "run directory; an existing run there is resumed",
     "model": f"one of {', '.join(MODEL_NAMES)}",
     "size": "model size preset: cpu (default) or paper",
     "tasks": "training tasks (default: the suite's train split, or every task in the bags)",
+    "keypoints": "spatial-softmax keypoints per camera added to the CNN's grid features (0 = the paper's encoder)",
     "grad_clip": "clip the global gradient norm to this before each step (0 = off)",
     "lr": "peak learning rate of the cosine schedule (paper: 1e-4)",
     "init_from": "checkpoint whose whole policy starts the run (e.g. an end-to-end phase after a frozen one)",
@@ -62,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(cfg.__dict__, indent=1))
         return 0
     try:  # the data or a source checkpoint does not fit the config: one line, no traceback
-        trainer = Trainer(cfg)
+        trainer = EncoderPretrainer(cfg) if cfg.stage == "encoder" else Trainer(cfg)
     except ValueError as exc:
         print(f"robossm train: {exc}", file=sys.stderr)
         return 2

@@ -4,9 +4,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from robossm_ros.data.episode import IMAGE_SIZE, check_image_size
+from robossm_ros.models.encoders import MAX_KEYPOINTS
 from robossm_ros.models.registry import MODEL_NAMES, MTL_MODEL_TYPES
 
 ENCODER_MODES = ("end_to_end", "frozen")
+STAGES = ("policy", "encoder")
 EARLIER_MODEL_NAMES = {"mtl_ssm": "mtl-ssm", "mtl_tf": "mtl-tf"}
 """``model`` values of earlier versions (scripts, saved run configs), still accepted: earlier name -> name."""
 
@@ -16,6 +18,10 @@ class TrainConfig:
     """Everything a training run depends on; saved beside its checkpoints as config.json.
 
     Attributes:
+        stage: "policy" trains the policy on prompt + query sequences; "encoder" pre-trains the observation
+            encoder alone on single frames to regress every object's position (robossm_ros/train/pretrain.py;
+            the bags must record ``/object_poses``), for a later policy run's ``encoder_from``/``init_from``.
+            In that stage an epoch is a pass over the training frames and ``batch_size`` counts frames.
         bags: demo bag directories (searched recursively for rosbag2 bags).
         out: run directory (checkpoints, log.csv, config.json); a run there is resumed.
         model: robossm | icrt | mtl-ssm | mtl-tf (MTL: no prompt, language-conditioned; see
@@ -23,6 +29,8 @@ class TrainConfig:
         size: model size preset: "cpu" (trains in hours on 2 cores) or "paper" (4 x 512).
         tasks: training tasks; empty = every task found in the bags.
         image_size: camera image side in pixels; bags must match.
+        keypoints: spatial-softmax keypoints per camera added to the CNN's grid features
+            (``EncoderConfig.keypoints``; 0 = the paper's encoder).
         prompt_demos: N_train, demonstrations before the query in each sample (paper: 2 in Fig. 3).
         language: feed the task instruction embedding (the `w/ lang` and MTL variants).
         val_demos: demonstrations per training task held out as validation queries.
@@ -50,12 +58,14 @@ class TrainConfig:
         cache_dir: training cache location (default: <out>/../cache/<image_size>px).
     """
 
+    stage: str = "policy"
     bags: list[str] = field(default_factory=list)
     out: str = "runs/robossm"
     model: str = "robossm"
     size: str = "cpu"
     tasks: list[str] = field(default_factory=list)
     image_size: int = IMAGE_SIZE
+    keypoints: int = 0
     prompt_demos: int = 2
     language: bool = False
     val_demos: int = 2
@@ -93,7 +103,11 @@ class TrainConfig:
         if not 0 < self.lr_min <= self.lr:
             raise ValueError(f"lr={self.lr}, lr_min={self.lr_min}: need 0 < lr_min <= lr")
         check_image_size(self.image_size)
+        if not 0 <= self.keypoints <= MAX_KEYPOINTS:
+            raise ValueError(f"keypoints={self.keypoints}: expected 0 (off) to {MAX_KEYPOINTS}")
         self.betas = tuple(self.betas)
+        if self.stage not in STAGES:
+            raise ValueError(f"stage={self.stage!r}: expected one of {STAGES}")
         if self.encoder not in ENCODER_MODES:
             raise ValueError(f"encoder={self.encoder!r}: expected one of {ENCODER_MODES}")
         if self.feature_copies < 0:

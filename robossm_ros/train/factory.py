@@ -7,8 +7,9 @@ from robossm_ros.train.config import TrainConfig
 
 
 def untrained_policy(cfg: TrainConfig) -> SequencePolicy:
-    """A freshly initialised policy for ``cfg`` (architecture, size preset, variant, image size)."""
+    """A freshly initialised policy for ``cfg`` (architecture, size preset, variant, image size, keypoints)."""
     config_cls = policy_class(cfg.model_type).config_class
     base = config_cls.from_name(cfg.size, cfg.variant)
     base.encoder.image_size = cfg.image_size
+    base.encoder.keypoints = cfg.keypoints
     return build_policy(cfg.model_type, config_cls.from_dict(base.to_dict(), source=f"size preset {cfg.size!r}"))

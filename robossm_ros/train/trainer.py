@@ -76,7 +76,7 @@ def freeze_cameras(policy, source: str = "") -> None:
     if source:
         loaded = load_policy(source)
         theirs, ours = loaded.config.encoder, policy.config.encoder
-        fields = ("image_size", "cnn_width", "camera_feat")
+        fields = ("image_size", "cnn_width", "camera_feat", "keypoints")
         diff = {f: (getattr(theirs, f), getattr(ours, f)) for f in fields if getattr(theirs, f) != getattr(ours, f)}
         if diff:
             raise ValueError(f"{source}: its camera CNNs do not fit this model: "

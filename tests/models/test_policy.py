@@ -353,3 +353,17 @@ def test_warm_up_step_keeps_nothing(variant):
     if before is not None:
         after = state.backbone.conv + state.backbone.ssm
         assert len(before) == len(after) > 0 and all(torch.equal(a, b) for a, b in zip(before, after))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_with_keypoints_prefill_then_steps_equal_one_forward(kind):
+    from robossm_ros.models.encoders import EncoderConfig
+
+    enc = EncoderConfig(image_size=32, cnn_width=4, camera_feat=16, proprio_feat=8, language_feat=8, keypoints=4)
+    p = make(kind, encoder=enc)
+    p.set_normalization(stats())
+    prompt, query = [episode(7, 1)], episode(5, 3)
+    acts, _ = rollout(p, p.prefill(prompt), query, 5)
+    with torch.no_grad():
+        full = p.normalizer.unnormalize_actions(p.head(p.encode(batch_of(prompt + [query]))))[0, -5:].numpy()
+    np.testing.assert_allclose(acts, full, rtol=1e-9, atol=1e-9)

@@ -1,14 +1,9 @@
 """The training-only object-position loss (robossm_ros/train/auxiliary.py) and the cache's object positions."""
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
 
-from robossm_ros.data.bag_write import write_episode
-from robossm_ros.data.cli import synthetic_episode
-from robossm_ros.data.episode import ObjectPoses
 from robossm_ros.models.checkpoint import load_policy
 from robossm_ros.train.auxiliary import AUX_FILE, SCALE_M, ObjectPositionHead
 from robossm_ros.train.cache import build_cache
@@ -16,28 +11,7 @@ from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import ICILDataset, collate
 from robossm_ros.train.trainer import Trainer
 
-SCENES = {0: ("basket_1", "milk_1", "butter_1"), 1: ("basket_1", "ketchup_1", "milk_1")}
-
-
-def _poses(names, steps, seed):
-    rng = np.random.default_rng(seed)
-    p = np.zeros((steps, len(names), 7))
-    p[:, :, :3] = rng.uniform(-0.3, 0.3, (1, len(names), 3)) + np.linspace(0, 0.05, steps)[:, None, None]
-    p[:, :, 6] = 1.0
-    return ObjectPoses(names, p)
-
-
-@pytest.fixture(scope="module")
-def pose_bags(tmp_path_factory):
-    """2 tasks x 3 synthetic demos whose bags record /object_poses (scene 0 and 1 share two objects)."""
-    root = tmp_path_factory.mktemp("pose_bags")
-    for t, names in SCENES.items():
-        for d in range(3):
-            ep = synthetic_episode(steps=14 + 2 * d, image_size=32, seed=10 * t + d, noise=0)
-            ep.info = dataclasses.replace(ep.info, suite="synthetic", task=f"task_{t}", init_state_index=d)
-            ep.object_poses = _poses(names, len(ep), 10 * t + d)
-            write_episode(root / f"task_{t}" / f"demo_{d:03d}", ep)
-    return root
+from tests.train.pose_helpers import SCENES, _poses
 
 
 def _cfg(bags, out, **kw):
