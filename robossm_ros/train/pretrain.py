@@ -21,11 +21,9 @@ positions, over the objects each frame's scene holds.
 """
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
-import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -44,7 +42,7 @@ from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment
 from robossm_ros.train.factory import untrained_policy
-from robossm_ros.train.state import load_train_state, save_train_state
+from robossm_ros.train.state import append_log_row, load_train_state, replace_checkpoint, save_train_state
 from robossm_ros.train.trainer import (cosine_lr, freeze_cameras, init_policy_from, recorded_config,
                                        split_episodes, trainable_parameters)
 
@@ -189,26 +187,14 @@ class EncoderPretrainer:
                  "stage": "encoder", "epoch": self.epoch, "step": self.step, "metrics": metrics,
                  "train_tasks": sorted({self.cache.episodes[i].task for i in self.train_eps}),
                  "cache_fingerprint": self.cache.fingerprint}
-        tmp, last, old = self.out / "last.tmp", self.out / "last", self.out / "last.old"
-        shutil.rmtree(tmp, ignore_errors=True)
-        save_policy(self.policy, tmp, extra=extra)
-        save_train_state(tmp / "optimizer", self.opt, {"epoch": self.epoch, "step": self.step})
-        save_file({k: v.detach().cpu().contiguous() for k, v in self.head.state_dict().items()},
-                  str(tmp / AUX_FILE))
-        shutil.rmtree(old, ignore_errors=True)
-        if last.exists():
-            last.rename(old)
-        tmp.rename(last)
-        shutil.rmtree(old, ignore_errors=True)
 
-    def _log(self, row: dict) -> None:
-        path = self.out / "log.csv"
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row))
-            if new:
-                w.writeheader()
-            w.writerow(row)
+        def write(tmp: Path) -> None:
+            save_policy(self.policy, tmp, extra=extra)
+            save_train_state(tmp / "optimizer", self.opt, {"epoch": self.epoch, "step": self.step})
+            save_file({k: v.detach().cpu().contiguous() for k, v in self.head.state_dict().items()},
+                      str(tmp / AUX_FILE))
+
+        replace_checkpoint(self.out, write)
 
     def run(self) -> dict:
         cfg = self.cfg
@@ -235,7 +221,7 @@ class EncoderPretrainer:
                        "epoch_s": round(time.perf_counter() - t0, 2)}
             if self.epoch % cfg.val_every == 0 or self.epoch == cfg.epochs:
                 metrics |= self.validate()
-            self._log(metrics)
+            append_log_row(self.out / "log.csv", metrics)
             if self.epoch % cfg.ckpt_every == 0 or self.epoch == cfg.epochs:
                 self._save(metrics)
         bar.close()

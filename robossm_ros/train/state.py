@@ -1,9 +1,12 @@
 """Resumable training state without pickle: optimiser tensors in safetensors, scalars in JSON."""
 from __future__ import annotations
 
+import csv
 import json
 import os
+import shutil
 from pathlib import Path
+from typing import Callable
 
 import torch
 from safetensors.torch import load_file, save_file
@@ -56,3 +59,26 @@ def load_train_state(path: Path, optimizer: torch.optim.Optimizer) -> dict:
     sd["state"] = state
     optimizer.load_state_dict(sd)
     return meta
+
+
+def replace_checkpoint(out: Path, write: Callable[[Path], None]) -> None:
+    """``write(dir)`` a run's checkpoint into ``out``/last.tmp, then swap it in for ``out``/last (the
+    previous one is ``last.old`` between the two renames, which resuming also reads)."""
+    tmp, last, old = out / "last.tmp", out / "last", out / "last.old"
+    shutil.rmtree(tmp, ignore_errors=True)
+    write(tmp)
+    shutil.rmtree(old, ignore_errors=True)
+    if last.exists():
+        last.rename(old)
+    tmp.rename(last)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def append_log_row(path: Path, row: dict) -> None:
+    """Append ``row`` to the CSV log ``path``, with a header when the file is new."""
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)

@@ -11,11 +11,9 @@ over valid steps, so each rank's loss is weighted by its share of the batch's va
 """
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
-import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -36,7 +34,7 @@ from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
 from robossm_ros.train.factory import untrained_policy
 from robossm_ros.train.features import build_feature_cache
-from robossm_ros.train.state import load_train_state, save_train_state
+from robossm_ros.train.state import append_log_row, load_train_state, replace_checkpoint, save_train_state
 
 
 def _dist():
@@ -234,29 +232,19 @@ class Trainer:
                  "train_tasks": sorted({self.cache.episodes[i].task for i in self.train_eps}),
                  "cache_fingerprint": self.cache.fingerprint,
                  "feature_cache": self.features.key if self.features is not None else None}
-        tmp, last, old = self.out / "last.tmp", self.out / "last", self.out / "last.old"
-        shutil.rmtree(tmp, ignore_errors=True)
-        save_policy(self.policy, tmp, extra=extra)
-        save_train_state(tmp / "optimizer", self.opt, {"epoch": self.epoch, "step": self.step})
-        if self.aux is not None:  # the run's, not the policy's: kept for resuming only
-            save_file({k: v.detach().cpu().contiguous() for k, v in self.aux.state_dict().items()},
-                      str(tmp / AUX_FILE))
-        shutil.rmtree(old, ignore_errors=True)
-        if last.exists():
-            last.rename(old)
-        tmp.rename(last)
-        shutil.rmtree(old, ignore_errors=True)
+
+        def write(tmp: Path) -> None:
+            save_policy(self.policy, tmp, extra=extra)
+            save_train_state(tmp / "optimizer", self.opt, {"epoch": self.epoch, "step": self.step})
+            if self.aux is not None:  # the run's, not the policy's: kept for resuming only
+                save_file({k: v.detach().cpu().contiguous() for k, v in self.aux.state_dict().items()},
+                          str(tmp / AUX_FILE))
+
+        replace_checkpoint(self.out, write)
 
     def _log(self, row: dict) -> None:
-        if self.rank != 0:
-            return
-        path = self.out / "log.csv"
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row))
-            if new:
-                w.writeheader()
-            w.writerow(row)
+        if self.rank == 0:
+            append_log_row(self.out / "log.csv", row)
 
     # --------------------------------------------------------------------------------------- loop
     def _global_batches(self):
