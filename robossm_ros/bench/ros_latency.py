@@ -30,7 +30,7 @@ import torch
 from robossm_ros.data.bag_discovery import find_bags, read_episodes
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.policy_io import policy_obs
-from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy
+from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy, resolve_checkpoint
 from robossm_ros.nodes.camera import CameraFit
 from robossm_ros.ros.launcher import Launcher
 
@@ -169,6 +169,28 @@ def bench_conversion(bags: list[str], camera_hw: tuple[int, int], image_size: in
     return out
 
 
+def node_params(checkpoint: str, prompt_bags: list[str], mode: str, device: str, compile_step: bool = False,
+                camera: tuple[int, int] | None = None, camera_format: str = "bgr8",
+                camera_reliable: bool = True) -> dict:
+    """The benchmarked policy_node's parameters. ``checkpoint`` is resolved here (a directory, either of its
+    files, or ``pretrained:NAME``): the node runs in another directory, and ``pretrained:NAME`` read as a
+    path used to name no checkpoint (the node exited, the probe waited 300 s).
+
+    Raises:
+        CheckpointError: ``checkpoint`` names no checkpoint.
+    """
+    params = {"checkpoint": str(resolve_checkpoint(checkpoint).resolve()), "prompt_bags": list(prompt_bags),
+              "mode": mode, "device": device, "control_rate_hz": load_contract().control_rate_hz,
+              "compile_step": bool(compile_step)}
+    if camera is not None:
+        for cam in ("agentview", "wrist"):
+            if camera_format == "jpeg":
+                params[f"{cam}.transport"] = "compressed"
+            elif camera_reliable:
+                params[f"{cam}.reliability"] = "reliable"  # raw frames over 512 KB: see latency_probe
+    return params
+
+
 def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str, duration_s: float,
                   rate_hz: float, device: str, install: str | None, compile_step: bool = False,
                   camera: tuple[int, int] | None = None, camera_format: str = "bgr8",
@@ -180,19 +202,13 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     paths = [str(Path(p).resolve()) for p in find_bags(bags)]
     ep = read_episode(paths[0])
     frames = {"agentview": ep.agentview, "wrist": ep.wrist, "proprio": ep.proprio}
-    params = {"checkpoint": str(Path(checkpoint).resolve()), "prompt_bags": paths[:prompt_demos], "mode": mode,
-              "device": device, "control_rate_hz": load_contract().control_rate_hz, "compile_step": bool(compile_step)}
-    if camera is not None:
-        for cam in ("agentview", "wrist"):
-            if camera_format == "jpeg":
-                params[f"{cam}.transport"] = "compressed"
-            elif camera_reliable:
-                params[f"{cam}.reliability"] = "reliable"  # raw frames over 512 KB: see latency_probe
+    params = node_params(checkpoint, paths[:prompt_demos], mode, device, compile_step, camera, camera_format,
+                         camera_reliable)
     with Launcher(install=install) as launch:
         node = launch.start("policy_node", params=params)
         try:
             res = probe(launch.domain_id, frames, rate_hz, duration_s, mode, camera=camera,
-                        camera_format=camera_format, camera_reliable=camera_reliable)
+                        camera_format=camera_format, camera_reliable=camera_reliable, alive=node.alive)
         except Exception as exc:
             raise RuntimeError(f"{exc}\npolicy_node log ({node.log_path}):\n{node.log_text()}") from exc
         if not node.alive():

@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import glob
+import stat
 import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from robossm_ros.data.bag_format import BagError, is_bag_dir
+from robossm_ros.data.bag_format import BagError, is_bag_dir, path_stat
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.episode import Episode, EpisodeInfo
 
@@ -46,16 +47,13 @@ def _walk(path: Path, seen: set[tuple[int, int]] | None = None) -> Iterator[Path
     """The bags under ``path``. Symbolic links are followed, but every directory is entered once
     (``seen`` holds (device, inode) of the directories visited): a link back up the tree (a symlink
     loop) used to recurse for ever, hanging `bags inspect`, node start-up and prompt changes."""
-    if not path.exists():
+    st = path_stat(path)  # a BagError naming it if it cannot be read
+    if st is None:
         raise BagError(f"{path}: does not exist")
-    if not path.is_dir():
+    if not stat.S_ISDIR(st.st_mode):
         yield path  # a file: read_episode says whether it is a bag
         return
     seen = set() if seen is None else seen
-    try:
-        st = path.stat()
-    except OSError as exc:  # e.g. permission denied on a link target
-        raise BagError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     key = (st.st_dev, st.st_ino)
     if key in seen:  # a loop, or a second link to a directory already searched
         return
@@ -63,8 +61,15 @@ def _walk(path: Path, seen: set[tuple[int, int]] | None = None) -> Iterator[Path
     if is_bag_dir(path) or any(path.glob("*.mcap")) or any(path.glob("*.db3")):
         yield path
         return
-    for child in sorted(path.iterdir()):
-        if child.is_dir() and not child.name.startswith("."):
+    try:
+        children = sorted(path.iterdir())
+    except OSError as exc:  # e.g. permission denied
+        raise BagError(f"{path}: directory cannot be read ({exc.strerror or exc})") from None
+    for child in children:
+        if child.name.startswith("."):
+            continue
+        cst = path_stat(child)
+        if cst is not None and stat.S_ISDIR(cst.st_mode):
             yield from _walk(child, seen)
 
 

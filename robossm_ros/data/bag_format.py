@@ -15,7 +15,10 @@ One job per module: :mod:`~robossm_ros.data.bag_write` (Episode -> bag),
 """
 from __future__ import annotations
 
+import errno
 import functools
+import os
+import stat
 from pathlib import Path
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -39,6 +42,46 @@ def typestore():
     return store
 
 
+def path_stat(path: Path) -> os.stat_result | None:
+    """``os.stat(path)`` (links followed), None if nothing is there (as pathlib's ``exists``: missing, or a
+    link that leads nowhere or in a circle).
+
+    Raises:
+        BagError: ``path`` (or a directory on the way to it) cannot be read, e.g. permission denied.
+    """
+    try:
+        return os.stat(path)
+    except OSError as exc:
+        if exc.errno in (errno.ENOENT, errno.ENOTDIR, errno.ELOOP):
+            return None
+        raise BagError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+
+
+def check_regular_file(path: Path) -> None:
+    """Only regular files are opened as bag storage or metadata: opening a FIFO named ``x.mcap`` blocks
+    until something writes to it (a hang), and a device or socket is no bag either.
+
+    Raises:
+        BagError: ``path`` is something else than a regular file, or cannot be read.
+    """
+    st = path_stat(path)
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise BagError(f"{path}: not a regular file (a FIFO, socket or device is never read as a bag)")
+
+
 def is_bag_dir(path: Path) -> bool:
-    """True if ``path`` is a rosbag2 bag directory (has metadata.yaml)."""
-    return path.is_dir() and (path / "metadata.yaml").is_file()
+    """True if ``path`` is a rosbag2 bag directory (has metadata.yaml, a regular file).
+
+    Raises:
+        BagError: ``path`` cannot be read (e.g. permission denied), naming it.
+    """
+    st = path_stat(path)
+    if st is None or not stat.S_ISDIR(st.st_mode):
+        return False
+    try:
+        meta = os.stat(path / "metadata.yaml")
+    except (FileNotFoundError, NotADirectoryError):
+        return False
+    except OSError as exc:  # a directory that cannot be listed (chmod 000) used to raise PermissionError
+        raise BagError(f"{path}: directory cannot be read ({exc.strerror or exc})") from None
+    return stat.S_ISREG(meta.st_mode)

@@ -7,13 +7,14 @@ metadata.yaml's counts and checksums (:mod:`robossm_ros.data.bag_integrity`).
 """
 from __future__ import annotations
 
+import stat
 from collections.abc import Iterable, Iterator
 from pathlib import Path, PurePath
 
 import yaml
 from rosbags.rosbag2 import Reader, Writer
 
-from robossm_ros.data.bag_format import BagError, is_bag_dir, typestore
+from robossm_ros.data.bag_format import BagError, check_regular_file, is_bag_dir, path_stat, typestore
 from robossm_ros.data.bag_integrity import Tally, check_integrity
 from robossm_ros.data.contract import OPTIONAL_ROLES, REQUIRED_ROLES, ROLES, TopicMap, load_contract
 
@@ -27,15 +28,17 @@ def bag_location(path: Path) -> Path:
         BagError: ``path`` does not exist or is not a bag (a directory of storage files without
             metadata.yaml is named as an incomplete recording).
     """
-    if not path.exists():
+    st = path_stat(path)
+    if st is None:
         raise BagError(f"{path}: does not exist")
-    if path.is_dir():
+    if stat.S_ISDIR(st.st_mode):
         if is_bag_dir(path):
             return path
         if any(path.glob("*.mcap")) or any(path.glob("*.db3")):
             raise BagError(f"{path}: has storage files but no metadata.yaml (incomplete recording? "
                            f"rosbag2 writes metadata.yaml last)")
         raise BagError(f"{path}: not a rosbag2 bag (expected a directory with metadata.yaml)")
+    check_regular_file(path)
     if path.suffix == ".mcap":
         if (path.parent / "metadata.yaml").is_file():
             return path.parent
@@ -45,18 +48,63 @@ def bag_location(path: Path) -> Path:
     raise BagError(f"{path}: not a rosbag2 bag (expected a bag directory or an .mcap file)")
 
 
+MAX_METADATA_BYTES = 1_000_000
+"""Largest metadata.yaml read: rosbag2 writes a few kB (about 1 kB per topic and per storage file); a larger
+file is not a bag's, and is refused before it is read."""
+MAX_METADATA_DEPTH = 32
+"""Deepest nesting of mappings and lists in metadata.yaml: rosbag2's is 8 levels deep."""
+
+_OPEN_EVENTS = (yaml.MappingStartEvent, yaml.SequenceStartEvent)
+_CLOSE_EVENTS = (yaml.MappingEndEvent, yaml.SequenceEndEvent)
+
+
+def _check_depth(text: str, loader) -> None:
+    """Raise ValueError if ``text`` nests deeper than MAX_METADATA_DEPTH, before any object is built (the
+    parser's event stream: flat, so no nesting can exhaust the stack here)."""
+    depth = 0
+    for event in yaml.parse(text, Loader=loader):
+        if isinstance(event, _OPEN_EVENTS):
+            depth += 1
+            if depth > MAX_METADATA_DEPTH:
+                raise ValueError(f"nested deeper than {MAX_METADATA_DEPTH} levels")
+        elif isinstance(event, _CLOSE_EVENTS):
+            depth -= 1
+
+
 def _load_metadata(bag: Path) -> dict:
     """metadata.yaml's rosbag2_bagfile_information, parsed with libyaml (rosbags' own pure-Python
-    parse costs more than decoding a short episode)."""
+    parse costs more than decoding a short episode), after its size and nesting depth are checked.
+
+    Raises:
+        BagError: naming the file and what is wrong (too large or deep, not YAML, not a mapping,
+            ``custom_data`` not a mapping).
+    """
     path = bag / "metadata.yaml"
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     try:
-        doc = yaml.load(path.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        size = path.stat().st_size
+        if size > MAX_METADATA_BYTES:
+            raise ValueError(f"{size} bytes, more than the {MAX_METADATA_BYTES} a metadata.yaml may have")
+        text = path.read_text()
+        _check_depth(text, loader)
+        doc = yaml.load(text, Loader=loader)
         info = doc["rosbag2_bagfile_information"]
         if not isinstance(info, dict):
             raise TypeError("rosbag2_bagfile_information is not a mapping")
-        return info
+    except OSError as exc:  # missing, or unreadable (permission denied)
+        raise BagError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
     except Exception as exc:
-        raise BagError(f"{path}: not a valid rosbag2 metadata.yaml: {type(exc).__name__}: {exc}") from exc
+        why = " ".join(f"{type(exc).__name__}: {exc}".split())  # one line: YAML errors span several
+        raise BagError(f"{path}: not a valid rosbag2 metadata.yaml: {why}") from exc
+    custom = info.get("custom_data")
+    if custom is not None and not isinstance(custom, dict):
+        raise BagError(f"{path}: field 'custom_data' must be a mapping (key: value strings), got "
+                       f"{type(custom).__name__} {str(custom)[:80]}")
+    files = info.get("relative_file_paths")
+    if files is not None and not isinstance(files, list):
+        raise BagError(f"{path}: field 'relative_file_paths' must be a list of file names, got "
+                       f"{type(files).__name__} {str(files)[:80]}")
+    return info
 
 
 def open_reader(loc: Path) -> tuple[Reader, dict | None]:
@@ -72,6 +120,8 @@ def open_reader(loc: Path) -> tuple[Reader, dict | None]:
     target = loc
     if meta is not None:
         files = meta.get("relative_file_paths") or []
+        for name in files:  # a FIFO among them would block the reader for ever
+            check_regular_file(loc / PurePath(str(name)).name)
         if (meta.get("storage_identifier") == "mcap" and len(files) == 1
                 and (meta.get("compression_mode") or "none").lower() == "none"
                 and isinstance(meta.get("version"), int) and meta["version"] <= Writer.VERSION_LATEST):

@@ -47,6 +47,10 @@ class _Stream:
 
 
 def _decode_images(s: _Stream, src: Path, role: str, image_size: tuple[int, int] | None) -> np.ndarray:
+    """(N, H, W, 3) uint8 from the stream's Image messages. Every header (encoding, size, step, data
+    length) is checked against the contract before the array is allocated: a header claiming 65535x65535
+    over a few bytes of data used to ask for a 1.43 TiB array. Checked, the array holds no more bytes than
+    the messages already read."""
     if not s.msgs:
         raise BagError(f"{src}: topic {s.topic!r} ({role}) has no messages")
     first = s.msgs[0]
@@ -54,7 +58,6 @@ def _decode_images(s: _Stream, src: Path, role: str, image_size: tuple[int, int]
     if image_size is not None and (h, w) != tuple(image_size):
         raise BagError(f"{src}: topic {s.topic!r}: images are {h}x{w} (HxW), expected "
                        f"{image_size[0]}x{image_size[1]}")
-    out = np.empty((len(s.msgs), h, w, 3), dtype=np.uint8)  # (N, H, W, 3)
     for i, m in enumerate(s.msgs):
         if m.encoding != "rgb8":
             raise BagError(f"{src}: topic {s.topic!r} message {i}: image encoding {m.encoding!r}, "
@@ -62,10 +65,12 @@ def _decode_images(s: _Stream, src: Path, role: str, image_size: tuple[int, int]
         if (m.height, m.width) != (h, w):
             raise BagError(f"{src}: topic {s.topic!r} message {i}: image is {m.height}x{m.width}, "
                            f"message 0 is {h}x{w}")
-        if m.step < 3 * w or len(m.data) != m.step * h:
+        if h < 1 or w < 1 or m.step < 3 * w or len(m.data) != m.step * h:
             raise BagError(f"{src}: topic {s.topic!r} message {i}: step {m.step} and {len(m.data)} "
-                           f"data bytes do not fit {h}x{w} rgb8 (expected step >= {3 * w}, "
-                           f"data = step * height)")
+                           f"data bytes do not fit {h}x{w} rgb8 (expected height, width >= 1, step >= "
+                           f"{3 * w}, data = step * height)")
+    out = np.empty((len(s.msgs), h, w, 3), dtype=np.uint8)  # (N, H, W, 3)
+    for i, m in enumerate(s.msgs):
         # step may exceed 3 * W (row padding is legal in sensor_msgs/Image): drop the padding.
         out[i] = np.asarray(m.data, dtype=np.uint8).reshape(h, m.step)[:, : 3 * w].reshape(h, w, 3)
     return out

@@ -13,6 +13,10 @@ from robossm_ros.data.episode import ACTION_DIM, PROPRIO_DIM, Episode
 STD_FLOOR = 1e-2
 """Smallest std used for normalisation: a dimension constant in the data (e.g. an action axis an expert never
 uses) maps to 0 instead of blowing up."""
+MIN_STD = 1e-6
+"""Smallest std :meth:`Normalizer.set` accepts (statistics from a checkpoint file may hold anything). Below it
+dividing by the std overflows: a std of 1e-40 (a float32 denormal) made every action error NaN. Statistics
+computed here are floored at STD_FLOOR; the shipped checkpoints' smallest std is 0.009."""
 
 
 class Normalizer(nn.Module):
@@ -27,7 +31,7 @@ class Normalizer(nn.Module):
 
     def set(self, stats: Mapping) -> None:
         """Args: stats {"proprio": {"mean": (9,), "std": (9,)}, "actions": {"mean": (7,), "std": (7,)}}.
-        Raises: ValueError naming the entry that is missing, mis-shaped, non-finite or has std <= 0."""
+        Raises: ValueError naming the entry that is missing, mis-shaped, non-finite or has a std below MIN_STD."""
         for name, dim in (("proprio", PROPRIO_DIM), ("actions", ACTION_DIM)):
             if not isinstance(stats, Mapping) or not isinstance(stats.get(name), Mapping):
                 raise ValueError(f"normalization stats: missing entry {name!r} (a dict with 'mean' and 'std')")
@@ -38,8 +42,9 @@ class Normalizer(nn.Module):
                 if v.shape != (dim,) or not np.all(np.isfinite(v)):
                     raise ValueError(f"normalization stats: {name}.{key} must be {dim} finite numbers, "
                                      f"got shape {v.shape}")
-                if key == "std" and np.any(v <= 0):
-                    raise ValueError(f"normalization stats: {name}.std must be > 0, got {v.tolist()}")
+                if key == "std" and np.any(v < MIN_STD):
+                    raise ValueError(f"normalization stats: {name}.std must be >= {MIN_STD:g} (MIN_STD), got "
+                                     f"{v.tolist()}")
                 buf = getattr(self, f"{name}_{key}")
                 buf.copy_(torch.as_tensor(v, dtype=buf.dtype))
         self.is_set = True

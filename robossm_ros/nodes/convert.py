@@ -27,7 +27,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import CompressedImage, Image, JointState
 
-from robossm_ros.data.episode import ACTION_DIM, JOINT_DIM
+from robossm_ros.data.episode import ACTION_DIM, JOINT_DIM, MAX_ABS_VALUE
 from robossm_ros.data.contract import load_contract
 from robossm_ros.nodes.camera import CameraFit, FrameError, UnsupportedEncoding
 
@@ -176,6 +176,9 @@ def _by_name(msg: JointState, topic: str, names: tuple[str, ...]) -> np.ndarray:
     if not np.all(np.isfinite(out)):
         bad = [n for n, v in zip(names, out) if not math.isfinite(v)]
         raise ConversionError(f"{topic}: field 'position' must be finite, got non-finite values for {bad}")
+    if np.any(np.abs(out) > MAX_ABS_VALUE):  # the bound a bag's values have (Episode.validate): one rule
+        bad = {n: float(v) for n, v in zip(names, out) if abs(v) > MAX_ABS_VALUE}
+        raise ConversionError(f"{topic}: field 'position' must be at most {MAX_ABS_VALUE:g} in magnitude, got {bad}")
     return out
 
 
@@ -217,7 +220,7 @@ def joint_state_to_arrays(msg: JointState, topic: str,
 
     Raises:
         ConversionError: a mapped joint missing (all missing ones named), position/name length
-            mismatch, non-finite value.
+            mismatch, a non-finite value or one over ``MAX_ABS_VALUE`` in magnitude (the bound of bags).
     """
     names = wire_contract().joint_names if names is None else tuple(names)
     vals = _by_name(msg, topic, names)  # (9,)
@@ -259,7 +262,8 @@ def msg_to_action(msg: JointState, topic: str) -> np.ndarray:
     """The action message -> (7,) float64, matched by action name.
 
     Raises:
-        ConversionError: an action name missing, length mismatch, non-finite value.
+        ConversionError: an action name missing, length mismatch, a non-finite value or one over
+            ``MAX_ABS_VALUE`` in magnitude.
     """
     return _by_name(msg, topic, wire_contract().action_names)
 

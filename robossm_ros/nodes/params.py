@@ -13,6 +13,8 @@ unconfigured (cleanup, set, configure again); "run": settable at any time.
 """
 from __future__ import annotations
 
+import difflib
+import re
 import textwrap
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -30,6 +32,10 @@ CONTROL_RATE_HZ = (1.0, 1000.0)
 """Accepted control rates: below 1 Hz a robot is not being controlled (0.001 Hz used to be accepted: the
 node went silent for 1000 s); above 1 kHz no policy step fits."""
 DIAGNOSTICS_PERIOD_S = (0.01, 3600.0)
+MAX_PROMPT_DEMOS = 64
+"""Most demonstrations a prompt holds (bags and live recordings together; a bag listed twice counts twice):
+twice the largest prompt the project evaluates (32 demos, ~6,400 steps). It bounds what the node keeps in
+memory: a prompt_bags listing one bag 20000 times grew it to 24 GB."""
 MAX_OBS_AGE_S = 3600.0
 """The oldest input an answer may come from: beyond an hour an observation is no robot's present (and
 ``inf`` would overflow the nanosecond clock)."""
@@ -43,6 +49,15 @@ TYPE_WORDS = {
 }
 
 
+def value_type_name(value) -> str:
+    """The rcl_interfaces/ParameterType name of a parameter whose default is ``value`` (an empty list is a
+    list of strings: prompt_bags)."""
+    if isinstance(value, (list, tuple)):
+        return {bool: "BOOL_ARRAY", int: "INTEGER_ARRAY", float: "DOUBLE_ARRAY"}.get(
+            type(value[0]) if value else str, "STRING_ARRAY")
+    return {bool: "BOOL", int: "INTEGER", float: "DOUBLE", str: "STRING"}.get(type(value), "NOT_SET")
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One policy_node parameter."""
@@ -52,6 +67,12 @@ class ParamSpec:
     when: str  # "start", "configure" or "run" (see the module docstring)
     description: str
     dynamic_typing: bool = False
+
+    @property
+    def type_name(self) -> str:
+        """The rcl_interfaces/ParameterType name of its values (prompt_bags: STRING_ARRAY, though it accepts
+        any type so that an untyped ``[]`` arrives)."""
+        return value_type_name(self.default)
 
 
 @lru_cache(maxsize=1)
@@ -91,7 +112,8 @@ def parameters() -> tuple[ParamSpec, ...]:
                       f"resize filter, one of {', '.join(INTERPOLATIONS)} (area: the mean over each pixel's "
                       f"footprint)"))],
         ParamSpec("prompt_bags", [], "run", "bag files, directories of bags or globs (a list of strings); "
-                  "a list extending the current one prefills only the added bags", dynamic_typing=True),
+                  "a list extending the current one prefills only the added bags; at most "
+                  f"{MAX_PROMPT_DEMOS} demonstrations in all (live recordings included)", dynamic_typing=True),
         ParamSpec("instruction", "", "run",
                   "task instruction for language-conditioned checkpoints (w/ lang, MTL); empty: the first "
                   "prompt bag's"),
@@ -181,6 +203,52 @@ def validate_parameter(name: str, value) -> str | None:
             isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)):
         return f"proprio_joint_names must be a list of strings (joint names), got {value!r}"
     return None
+
+
+def undeclared_overrides(overrides: Iterable[str], declared: Iterable[str], node: str = "policy_node") -> str | None:
+    """The start-up warning for parameter overrides (``-p NAME:=VALUE``, a params file) that name none of
+    the node's parameters, or None. rclpy keeps such an override without a word, so a typo (``gama:=0.5``)
+    used to leave the parameter at its default silently.
+
+    Args:
+        overrides: the names the node was given values for.
+        declared: the names of its parameters.
+        node: the node's name, for the message.
+    """
+    declared = sorted(declared)
+    unknown = sorted(set(overrides) - set(declared))
+    if not unknown:
+        return None
+    named = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, declared, n=1)
+        named.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    return f"{node} has no parameter(s) {', '.join(named)}: ignored; its parameters are {declared}"
+
+
+def override_parse_problem(rcl_message: str, types: Mapping[str, str]) -> str:
+    """One line for rcl's refusal of the start-up arguments (rclpy.init raises RCLError, e.g. for
+    ``-p prompt_bags:=[a,1]``: "Sequence should be of same type"), naming the parameter and its type.
+
+    Args:
+        rcl_message: the RCLError's text.
+        types: parameter name -> its rcl_interfaces/ParameterType name (see :func:`value_type_name`).
+    """
+    rule = re.search(r"parameter override rule: '(?:-p |--param )?([^']*)'", rcl_message)
+    error = re.search(r"Error: (.*?)(?: at line_num| at /|$)", rcl_message)
+    why = error.group(1).strip().rstrip(",.") if error else " ".join(rcl_message.split(", at /")[0].split())
+    if rule is None:
+        return f"cannot parse the ROS arguments: {why}"
+    text = rule.group(1)
+    name = text.split(":=")[0].rsplit(":", 1)[-1]  # `-p node_name:param:=value` names a node too
+    out = f"cannot parse the parameter override {text!r} ({why})"
+    want = types.get(name)
+    if want is None:
+        return out
+    out += f": {name} must be {TYPE_WORDS.get(want, want)}"
+    if want == "STRING_ARRAY":
+        out += f", e.g. -p \"{name}:=['first', 'second']\" (quote an item that reads as a number or bool)"
+    return out
 
 
 def request_problem(params: Iterable[tuple[str, str, Any]], declared: Mapping[str, tuple[str | None, bool]],

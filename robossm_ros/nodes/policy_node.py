@@ -88,7 +88,7 @@ from robossm_ros.nodes.params import (bag_list, parameter_usage, parameters, req
                                       validate_parameter)
 from robossm_ros.nodes.prompt import PromptManager, instruction_embedding, warm_up
 from robossm_ros.nodes.recorder import DemoRecorder
-from robossm_ros.nodes.spin import spin_node
+from robossm_ros.nodes.spin import spin_node, warn_undeclared_overrides
 from robossm_ros.nodes.sync import ObservationSync, RateMeter, RollingStats
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -281,6 +281,7 @@ class PolicyNode(LifecycleNode):
                                         "run": "settable at any time"}[spec.when])
             # any type for prompt_bags: `prompt_bags:=[]` arrives untyped (or as a byte array)
             self.declare_parameter(spec.name, spec.default, desc)
+        warn_undeclared_overrides(self)
 
     def _load(self) -> None:
         """Load the checkpoint, read the prompt bags and prefill (once)."""
@@ -408,6 +409,8 @@ class PolicyNode(LifecycleNode):
     # ----------------------------------------------------------------------------- inputs
     def _drop(self, name: str, exc: Exception) -> None:
         self._dropped[name] += 1
+        if name in self.sync.inputs:  # "no action" (log and diagnostics) then says why the input is absent
+            self.sync.dropped(name, str(exc))
         if isinstance(exc, UnsupportedEncodingError):  # its own call site: never hidden by other drops
             self._last_problem = f"cannot use this camera: {exc}"
             self.get_logger().warning(f"cannot use this camera: {exc}", throttle_duration_sec=5.0)
@@ -658,7 +661,7 @@ def usage() -> str:
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run robossm_ros policy_node``."""
     return spin_node(make_node, "policy_node", args, startup_errors=(ValueError, FileNotFoundError),
-                     usage=usage)
+                     usage=usage, parameter_types={p.name: p.type_name for p in parameters()})
 
 
 if __name__ == "__main__":

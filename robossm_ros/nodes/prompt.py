@@ -15,6 +15,9 @@ is prefilled and checked finite, before anything changes; on any error the promp
 A demonstration whose proprio does not survive the policy's normalisation in its dtype (a finite but
 huge joint value) is refused naming its bag: it would poison the kept state for good.
 
+A prompt holds at most :data:`~robossm_ros.nodes.params.MAX_PROMPT_DEMOS` demonstrations (bags and live
+recordings; a bag listed twice counts twice), counted from the bag paths before any bag is read.
+
 Language (the `w/ lang` and MTL checkpoints): the task instruction's embedding is part of the state
 from the start, so it is set before any demo (``language=``) and a change rebuilds the prompt. MTL
 policies take no demonstrations at all: adding any is refused with a clear error.
@@ -24,12 +27,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from robossm_ros.data.bag_discovery import find_bags, read_episodes
+from robossm_ros.data.bag_discovery import find_bags
+from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.bag_summary import summarize_bag
 from robossm_ros.data.episode import Episode
 from robossm_ros.models.conditioning import prompt_state
 from robossm_ros.models.finite import proprio_problem, state_problem
 from robossm_ros.models.language import embed
+from robossm_ros.nodes.params import MAX_PROMPT_DEMOS
 
 _KEEP = object()  # "leave this as it is" (None is a valid language: no language)
 
@@ -108,7 +113,8 @@ class PromptManager:
 
         Raises:
             BagError: a source matches no bag, or a bag cannot be read (names the file);
-            ValueError: demos for an MTL policy, a bag whose values do not survive the model's dtype.
+            ValueError: demos for an MTL policy, more than MAX_PROMPT_DEMOS demos, a bag whose values do not
+                survive the model's dtype.
         """
         new_gamma = self.gamma if gamma is None else float(gamma)
         new_language = self.language if language is _KEEP else language
@@ -123,9 +129,10 @@ class PromptManager:
                 raise ValueError("this checkpoint is an MTL policy: it was trained without prompts and takes "
                                  "no demonstrations (leave prompt_bags empty)")
             if not rebuild and new_sources[: len(self.sources)] == self.sources:  # an append: extend the state
-                added = self._read(new_sources[len(self.sources):])
+                added = self._read(new_sources[len(self.sources):], keep=len(demos))
             else:
-                demos = self._read(new_sources) + [d for d in demos if d.live]
+                live = [d for d in demos if d.live]
+                demos = self._read(new_sources, keep=len(live)) + live
                 rebuild = True
         t0 = time.perf_counter()
         if rebuild:
@@ -165,6 +172,9 @@ class PromptManager:
         """Append a demonstration recorded from the topics; returns the new description."""
         if not self.takes_demos:
             raise ValueError("this checkpoint is an MTL policy: it takes no demonstrations")
+        if self.n_demos >= MAX_PROMPT_DEMOS:
+            raise ValueError(f"the prompt already holds {self.n_demos} demonstrations, the most it may "
+                             f"(MAX_PROMPT_DEMOS); clear it or set fewer prompt_bags first")
         episode.validate("live recording")
         self._check_size(episode, "live recording")
         self._check_values(episode, "live recording")
@@ -203,15 +213,20 @@ class PromptManager:
             raise ValueError(f"prompt of {what}: {problem} after prefill (a value in these demos overflows "
                              f"inside the model); the prompt is unchanged")
 
-    def _read(self, sources: list[str]) -> list[PromptDemo]:
-        if not sources:
-            return []
+    def _read(self, sources: list[str], keep: int = 0) -> list[PromptDemo]:
+        """The demos of ``sources``, read and checked; ``keep`` demos stay beside them, so at most
+        MAX_PROMPT_DEMOS - ``keep`` bags may be listed (counted before any is read)."""
+        # in the order given; the bags of one directory or glob sorted by path
+        bags = [bag for source in sources for bag in find_bags(source)]
+        if keep + len(bags) > MAX_PROMPT_DEMOS:
+            kept = f" besides the {keep} the prompt keeps" if keep else ""
+            raise ValueError(f"prompt_bags: {len(bags)} demonstrations{kept}; a prompt holds at most "
+                             f"{MAX_PROMPT_DEMOS} (MAX_PROMPT_DEMOS; a bag listed twice counts twice)")
         out = []
-        for source in sources:  # in the order given; the bags of one directory or glob sorted by path
-            eps = read_episodes(source, image_size=self.image_size)
-            for e, p in zip(eps, eps.paths):
-                self._check_values(e, str(p))
-                out.append(PromptDemo(e, str(p), live=False))
+        for bag in bags:
+            e = read_episode(bag, image_size=self.image_size)
+            self._check_values(e, str(bag))
+            out.append(PromptDemo(e, str(bag), live=False))
         return out
 
     def _prefill(self, demos: list[PromptDemo], gamma: float | None = None, language=_KEEP):

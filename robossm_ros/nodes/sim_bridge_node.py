@@ -62,8 +62,9 @@ from std_srvs.srv import Trigger
 from robossm_ros.data.episode import IMAGE_SIZE, IMAGE_SIZE_RANGE, check_image_size
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.convert import ConversionError
+from robossm_ros.nodes.params import value_type_name
 from robossm_ros.nodes.rollout import EpisodeRunner
-from robossm_ros.nodes.spin import spin_node
+from robossm_ros.nodes.spin import spin_node, warn_undeclared_overrides
 from robossm_ros.nodes.sync import RateMeter, RollingStats
 from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv  # LIBERO itself loads when the first env is built
@@ -157,6 +158,7 @@ class SimBridgeNode(Node):
         super().__init__("sim_bridge_node", **kwargs)
         for name, default, _ in PARAMETERS:
             self.declare_parameter(name, default)
+        warn_undeclared_overrides(self)
         bad = _validate([self.get_parameter(n) for n in self._parameter_names()])
         if bad:
             raise ValueError(f"sim_bridge_node: bad parameter: {bad}")
@@ -444,7 +446,8 @@ class SimBridgeNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run robossm_ros sim_bridge_node``."""
-    return spin_node(SimBridgeNode, "sim_bridge_node", args, startup_errors=(ValueError,), usage=usage)
+    return spin_node(SimBridgeNode, "sim_bridge_node", args, startup_errors=(ValueError,), usage=usage,
+                     parameter_types={name: value_type_name(default) for name, default, _ in PARAMETERS})
 
 
 if __name__ == "__main__":

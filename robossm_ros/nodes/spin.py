@@ -3,18 +3,31 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from robossm_ros.nodes.discovery import default_local_discovery
+from robossm_ros.nodes.params import override_parse_problem, undeclared_overrides
 from robossm_ros.workers import die_with_parent_from_env
 
 FLUSH_S = 0.5
 """After a node finishes itself (a lifecycle shutdown), how long it keeps spinning so that the reply to
 the request that finished it reaches the caller before the process exits."""
+
+
+def warn_undeclared_overrides(node) -> None:
+    """Log a warning naming every start-up override (``-p NAME:=VALUE``, a params file) that is none of
+    ``node``'s parameters (call it once they are declared): rclpy keeps such overrides (in
+    ``Node._parameter_overrides``, which has no public accessor) without a word, so a typo left a parameter
+    at its default silently."""
+    warning = undeclared_overrides(getattr(node, "_parameter_overrides", {}), node.list_parameters([], 0).names,
+                                   node.get_name())
+    if warning:
+        node.get_logger().warning(warning)
 
 
 def wants_help(args: list[str] | None) -> bool:
@@ -27,25 +40,33 @@ def wants_help(args: list[str] | None) -> bool:
 
 def spin_node(make_node, name: str, args: list[str] | None = None,
               startup_errors: tuple[type[BaseException], ...] = (ValueError,),
-              usage: Callable[[], str] | None = None) -> int:
+              usage: Callable[[], str] | None = None, parameter_types: Mapping[str, str] | None = None) -> int:
     """Create the node with ``make_node()``, spin it until Ctrl-C / shutdown, always clean up.
 
     ``name -h`` / ``--help`` prints ``usage()`` and returns 0 before anything starts (no DDS). ROS
     arguments (``--ros-args -p ... --params-file ... -r ...``) are rclpy's, as under ``ros2 run``. A node
     with a true ``finished`` attribute (a lifecycle node that reached finalized) ends the spin.
 
+    Args:
+        parameter_types: the node's parameter name -> its rcl_interfaces/ParameterType name, for the message
+            when rcl cannot parse an override (``-p prompt_bags:=[a,1]``).
+
     Returns:
         0 on a normal stop (or --help); 2 when start-up failed with one of ``startup_errors`` (bad
-        parameters, checkpoint or bags) or an rclpy ParameterException (a parameter of the wrong type, or
-        unset), after printing ``name: message`` to stderr.
+        parameters, checkpoint or bags), an rclpy ParameterException (a parameter of the wrong type, or
+        unset) or rcl's refusal of the ROS arguments (RCLError), after printing ``name: message`` to stderr.
     """
     if usage is not None and wants_help(args):
         print(usage())
         return 0
     die_with_parent_from_env()  # started by the launcher: end with the process that started us
     default_local_discovery()  # DDS on loopback unless the user set a discovery range
-    rclpy.init(args=args)
     node = None
+    try:
+        rclpy.init(args=args)
+    except _rclpy.RCLError as exc:  # e.g. `-p prompt_bags:=[a,1]`: a mixed list rcl does not parse
+        print(f"{name}: {override_parse_problem(str(exc), parameter_types or {})}", file=sys.stderr)
+        return 2
     try:
         node = make_node()
         executor = SingleThreadedExecutor()

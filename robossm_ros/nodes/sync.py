@@ -19,6 +19,10 @@ Two policies, one class:
   A sample older than the last answered observation can never be answered: :meth:`ObservationSync.put`
   returns why it was dropped, so the node can say so (log and diagnostics) instead of dropping it
   silently.
+
+Messages the node could not convert are reported with :meth:`ObservationSync.dropped`: until a valid one
+of that input comes, a "missing" or "stale" result says that its messages are being dropped and why (a
+``crop_box`` larger than the frames used to drop every frame while the diagnostics said "no message yet").
 """
 from __future__ import annotations
 
@@ -74,6 +78,9 @@ class ObservationSync:
         self.inputs = tuple(inputs)
         self.history = history
         self.watermark_ns = -1  # stamp of the last observation answered (kept across resets)
+        # input -> (messages dropped since its last valid one, the latest reason); kept across resets: a
+        # new episode does not mend a camera
+        self._drops: dict[str, tuple[int, str]] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -93,6 +100,7 @@ class ObservationSync:
         if name not in self.inputs:
             raise KeyError(f"unknown observation input {name!r}; expected one of {self.inputs}")
         stamp_ns = int(stamp_ns)
+        self._drops.pop(name, None)
         # the most recently *received* sample is the latest: if its stamp is old, the input is stale
         self._latest[name] = (stamp_ns, value)
         if self.lockstep:
@@ -110,6 +118,18 @@ class ObservationSync:
                         f"episode, or a clock that went back)")
         return None
 
+    def dropped(self, name: str, reason: str) -> None:
+        """Note that a message of input ``name`` could not be used (malformed, or unusable, e.g. a crop box
+        larger than the frame), and why: "missing" and "stale" results say so until a valid one comes."""
+        if name not in self.inputs:
+            raise KeyError(f"unknown observation input {name!r}; expected one of {self.inputs}")
+        count, _ = self._drops.get(name, (0, ""))
+        self._drops[name] = (count + 1, str(reason))
+
+    def _dropping(self, name: str) -> str:
+        count, reason = self._drops[name]
+        return f"every {name} message dropped ({count} since its last valid one): {reason}"
+
     def take(self, now_ns: int) -> TakeResult:
         """Return the observation to answer now, or why there is none (see :class:`TakeResult`)."""
         return self._take_lockstep() if self.lockstep else self._take_realtime(int(now_ns))
@@ -118,12 +138,13 @@ class ObservationSync:
     def _take_realtime(self, now_ns: int) -> TakeResult:
         missing = [n for n in self.inputs if n not in self._latest]
         if missing:
-            return TakeResult("missing", detail="no message yet on " + ", ".join(missing))
+            return TakeResult("missing", detail=self._missing_detail(missing))
         stale = []
         for n in self.inputs:
             age = now_ns - self._latest[n][0]
             if age > self.max_age_ns:
-                stale.append(f"{n} is {age / NS_PER_S:.2f} s old")
+                stale.append(f"{n} is {age / NS_PER_S:.2f} s old" + (f" ({self._dropping(n)})" if n in self._drops
+                                                                     else ""))
             elif age < -self.max_future_ns:
                 stale.append(f"{n} is stamped {-age / NS_PER_S:.3f} s in the future (more than "
                              f"{self.max_future_ns / NS_PER_S:.3f} s: clock mismatch?)")
@@ -153,10 +174,17 @@ class ObservationSync:
             self._repeat.clear()
             return TakeResult("repeat", stamp_ns=self.watermark_ns)
         have = {n: sorted(self._by_stamp[n]) for n in self.inputs}
+        lacking = [n for n in self.inputs if not have[n]]
+        if any(n in self._drops for n in lacking):  # it will not come: say why
+            return TakeResult("missing", detail=self._missing_detail(lacking))
         if not any(have.values()):
             return TakeResult("wait", detail="waiting for the next observation")
-        lacking = [n for n in self.inputs if not have[n]]
         return TakeResult("wait", detail="incomplete observation: waiting for " + ", ".join(lacking or ["matching stamps"]))
+
+    def _missing_detail(self, missing: list[str]) -> str:
+        never = [n for n in missing if n not in self._drops]
+        parts = ["no message yet on " + ", ".join(never)] if never else []
+        return "; ".join(parts + [self._dropping(n) for n in missing if n in self._drops])
 
 
 class RollingStats:

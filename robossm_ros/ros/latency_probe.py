@@ -22,6 +22,7 @@ from __future__ import annotations
 import io
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,7 +99,7 @@ def camera_messages(frames: np.ndarray, hw: tuple[int, int], fmt: str, n: int = 
 def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float, duration_s: float,
           mode: str, warmup_s: float = 3.0, node_name: str = "policy_node",
           camera: tuple[int, int] | None = None, camera_format: str = "bgr8",
-          camera_reliable: bool = True) -> ProbeResult:
+          camera_reliable: bool = True, alive: Callable[[], bool] | None = None) -> ProbeResult:
     """Publish observations at ``publish_rate_hz`` for ``duration_s`` and time the answers.
 
     Args:
@@ -112,7 +113,16 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
         camera_format: with ``camera``: "bgr8" (raw) or "jpeg" (CompressedImage, best effort).
         camera_reliable: raw frames published reliably (needed with Fast DDS's default transports, see
             config/fastdds_large_frames.xml); False: best effort, as a camera driver's sensor-data QoS.
+        alive: whether the policy node's process still runs; once it is false the probe stops at once.
+
+    Raises:
+        RuntimeError: ``alive`` turned false (the node exited).
+        TimeoutError: the node did not subscribe within 300 s.
     """
+    def check_alive() -> None:
+        if alive is not None and not alive():
+            raise RuntimeError(f"{node_name} exited (see its log)")
+
     ctx = rclpy.Context()
     default_local_discovery()  # DDS on loopback unless the user set a discovery range
     rclpy.init(context=ctx, domain_id=domain_id)
@@ -157,6 +167,7 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
     try:
         deadline = time.monotonic() + 300  # start-up may include compiling the step
         while any(p.get_subscription_count() == 0 for p in pubs.values()):
+            check_alive()  # a node that failed to start used to leave the probe waiting the full 300 s
             if time.monotonic() > deadline:
                 raise TimeoutError("policy_node did not subscribe to the observation topics within 300 s")
             time.sleep(0.05)
@@ -188,6 +199,8 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
                                                                        frames["proprio"][k][7:], stamp))
             if time.monotonic() >= t_measure:
                 sent_stamps.append(stamp)
+            if i % 20 == 0:
+                check_alive()
             i += 1
             next_t += period
             if next_t < time.monotonic() - period:  # fell behind: skip, as a camera drops frames

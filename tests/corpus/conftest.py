@@ -8,7 +8,13 @@ process), ``hang`` (no answer within its time limit); plus ``records_lost`` and 
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
+import stat
+import tempfile
 from collections import Counter
+from pathlib import Path
 
 import pytest
 
@@ -40,3 +46,40 @@ def pytest_terminal_summary(terminalreporter):
 @pytest.fixture
 def tally():
     return record
+
+
+NOBODY = 65534
+
+
+@pytest.fixture
+def open_tmp():
+    """A temporary directory any user may enter and write: :func:`unreadable` runs as nobody when the tests
+    run as root, and pytest's own temporary directories are private to their owner."""
+    d = Path(tempfile.mkdtemp(prefix="robossm_corpus_"))
+    d.chmod(0o777)
+    try:
+        yield d
+    finally:
+        for p in [d, *d.rglob("*")]:
+            if not p.is_symlink():
+                p.chmod(0o777 if p.is_dir() else 0o666)
+        shutil.rmtree(d)
+
+
+@contextlib.contextmanager
+def unreadable(path: Path):
+    """``path`` chmod 000 meanwhile, and this process unable to get past that: root reads anything, so as
+    root the effective uid and gid are nobody's meanwhile (the real ones stay root's, to switch back)."""
+    mode = stat.S_IMODE(path.stat().st_mode)
+    path.chmod(0)
+    as_root = os.geteuid() == 0
+    try:
+        if as_root:
+            os.setegid(NOBODY)
+            os.seteuid(NOBODY)
+        yield path
+    finally:
+        if as_root:
+            os.seteuid(0)
+            os.setegid(0)
+        path.chmod(mode)

@@ -23,7 +23,7 @@ from robossm_ros.data import bag_read, bag_write
 from robossm_ros.data.cli import synthetic_episode
 from robossm_ros.data.contract import TopicMap
 
-from .conftest import record
+from .conftest import record, unreadable
 
 SIZE = 32  # the tiny model's image size
 HANG_S = 60
@@ -140,6 +140,10 @@ def corpus(tmp_path_factory, good_episode):
     bags["wrong_encoding"] = write_raw_bag(root / "wrong_encoding", demo_streams(good_episode, encoding="bgr8"))
     bags["short_stream"] = write_raw_bag(root / "short_stream", demo_streams(good_episode, short="action", with_info=True))
     bags["wrong_size"] = bag_write.write_episode(root / "wrong_size", synthetic_episode(steps=6, image_size=16, seed=4))
+    streams = demo_streams(good_episode, with_info=True)
+    first = streams[TopicMap().resolve("agentview_image")][1][0][1]
+    first.height = first.width = 65535  # over 32x32 of data: a 1.43 TiB array if believed (issue 20)
+    bags["huge_image_header"] = write_raw_bag(root / "huge_image_header", streams)
     for name, field, t, c, v in [("nan_joint", "joint_pos", 2, 3, float("nan")),
                                  ("inf_action", "actions", 5, 0, float("inf")),
                                  ("huge_joint_1e38", "gripper", 1, 1, 1e38),
@@ -149,6 +153,23 @@ def corpus(tmp_path_factory, good_episode):
         getattr(ep, field)[t, c] = v
         bag_write._write_bag(root / name, ep, TopicMap())  # what another recorder could write: unchecked
         bags[name] = root / name
+    meta_text = (good / "metadata.yaml").read_text()
+    b = copy("custom_data_list")  # issue 20: a TypeError in every reader
+    (b / "metadata.yaml").write_text(meta_text.replace("  custom_data:\n",
+                                                       "  custom_data: [1, 2, 3]\n  old_custom_data:\n"))
+    bags["custom_data_list"] = b
+    b = copy("deep_metadata")
+    (b / "metadata.yaml").write_text(meta_text + "  deep: " + "[" * 100 + "]" * 100 + "\n")
+    bags["deep_metadata"] = b
+    b = copy("huge_metadata")
+    (b / "metadata.yaml").write_text(meta_text + "#" * 2_000_000 + "\n")
+    bags["huge_metadata"] = b
+    b = copy("fifo_storage")  # the storage file metadata.yaml lists is a FIFO: opening it blocked for ever
+    (b / mcap.name).unlink()
+    os.mkfifo(b / mcap.name)
+    bags["fifo_storage"] = b
+    os.mkfifo(root / "fifo.mcap")  # `robossm bags inspect fifo.mcap` blocked for ever
+    bags["fifo_mcap"] = root / "fifo.mcap"
     loop = root / "loop_dir"
     shutil.copytree(good, loop / "task" / "demo_000")
     (loop / "task" / "back_up").symlink_to(loop)
@@ -171,12 +192,18 @@ BAG_CASES = [  # (bag, what the one line must also say)
     ("missing_topic", "/camera/wrist/image_raw"),
     ("wrong_encoding", "'bgr8'"),
     ("short_stream", "unequal stream lengths"),
+    ("huge_image_header", "do not fit 65535x65535 rgb8"),
     ("nan_joint", "field 'joint_pos' must be finite"),
     ("inf_action", "field 'actions' must be finite"),
     ("huge_joint_1e38", "field 'gripper' must be at most 1e+06"),
     ("huge_joint_1e300", "field 'joint_pos' must be at most 1e+06"),
     ("huge_action", "field 'actions' must be at most 1e+06"),
     ("loop_only", "no rosbag2 bags found"),
+    ("custom_data_list", "field 'custom_data' must be a mapping"),
+    ("deep_metadata", "nested deeper than 32 levels"),
+    ("huge_metadata", "more than the 1000000 a metadata.yaml may have"),
+    ("fifo_storage", "not a regular file"),
+    ("fifo_mcap", "not a regular file"),
 ]
 
 
@@ -203,7 +230,10 @@ def test_a_symlink_loop_with_a_bag_in_it_is_inspected_once(corpus):
 
 PROMPT_CASES = [("wrong_size", "expected 32x32"), ("nan_joint", "must be finite"),
                 ("huge_joint_1e38", "at most 1e+06"), ("missing_topic", "/camera/wrist/image_raw"),
-                ("loop_only", "no rosbag2 bags found")]
+                ("loop_only", "no rosbag2 bags found"),
+                ("huge_image_header", "images are 65535x65535 (HxW), expected 32x32"),
+                ("custom_data_list", "field 'custom_data' must be a mapping"), ("fifo_mcap", "not a regular file"),
+                ("fifo_storage", "not a regular file")]
 
 
 @pytest.mark.parametrize("name,says", PROMPT_CASES, ids=[c[0] for c in PROMPT_CASES])
@@ -232,6 +262,28 @@ def test_prompt_bags_are_refused_naming_the_bag(corpus, tiny_checkpoint, name, s
         pytest.fail(f"prompt bag {name} was accepted")
     assert pm.sources == [str(bags["good"])] and pm.n_demos == 1  # the prompt as it was
     assert pm.fresh_state().steps == state.steps
+
+
+def test_an_unreadable_bag_directory_is_named(corpus, tiny_checkpoint, open_tmp):
+    """A bag directory chmod 000 raised PermissionError (issue 20): one line naming the directory, from the
+    bag itself, from the folder above it, and as a prompt bag."""
+    from robossm_ros.models.checkpoint import load_policy
+    from robossm_ros.nodes.prompt import PromptManager
+
+    root, bags = corpus
+    task = open_tmp / "task"
+    locked = Path(shutil.copytree(bags["good"], task / "demo_000"))
+    pm = PromptManager(load_policy(tiny_checkpoint), image_size=(SIZE, SIZE))
+    with unreadable(locked):
+        for case, path in (("the bag", locked), ("its folder", task)):
+            expect_clear_error(f"bags inspect --check an unreadable bag ({case})",
+                               ["bags", "inspect", "--check", str(path)], str(locked), "Permission denied")
+        with pytest.raises(ValueError) as exc:
+            pm.set_sources([str(locked)])
+    msg = str(exc.value)
+    record("prompt: an unreadable bag directory", "clear_error" if "Permission denied" in msg else "unclear", msg)
+    assert str(locked) in msg and "Permission denied" in msg and "\n" not in msg, msg
+    assert pm.n_demos == 0
 
 
 def _task_dir(tmp_path, bags, *names):
@@ -301,11 +353,24 @@ def checkpoints(tmp_path_factory, tiny_checkpoint):
     (c / "config.json").write_text('{"format_version": 1, "model_')
     out["bad_json"] = (c, "config.json", "not valid JSON")
     out["missing"] = (root / "does_not_exist", "", "not a checkpoint directory")
+    for name, edit, says in [  # issue 20
+        ("float_size", lambda m: m["config"].update(d_model=32.0), "key 'config.d_model' must be an integer"),
+        ("huge_size", lambda m: m["config"].update(d_model=1_000_000), "key 'config.d_model' is 1000000"),
+        ("tiny_std", lambda m: m["normalization"]["actions"].update(std=[1e-40] * 7), "actions.std must be >= 1e-06"),
+        ("null_normalization", lambda m: m.update(normalization=None), "key 'normalization' is null")]:
+        c = copy(name)
+        meta = json.loads((c / "config.json").read_text())
+        edit(meta)
+        (c / "config.json").write_text(json.dumps(meta))
+        out[name] = (c, "config.json", says)
+    c = copy("deep_json")
+    (c / "config.json").write_text('{"format_version": 1, "extra": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    out["deep_json"] = (c, "config.json", "nested too deep")
     return out
 
 
 CKPT_CASES = ["future_version", "truncated_weights", "nan_weight", "pickle_renamed", "no_config", "bad_json",
-              "missing"]
+              "missing", "float_size", "huge_size", "tiny_std", "null_normalization", "deep_json"]
 
 
 @pytest.mark.parametrize("name", CKPT_CASES)
@@ -324,6 +389,27 @@ def test_bad_checkpoints(checkpoints, corpus, tmp_path, name):
                        ["eval", "--checkpoint", f"m={path}", "--bags", str(tmp_path / "bags"), "--seeds", "0",
                         "--episodes", "1", "--out", str(tmp_path / "out")], str(path), says)
     assert (tree_digest(path) if path.exists() else None) == before
+
+
+def test_an_unreadable_weights_file_says_permission_denied(tiny_checkpoint, corpus, open_tmp):
+    """model.safetensors chmod 000 was reported as "No such file or directory", and `robossm train
+    --init-from` on it printed a traceback (issue 20)."""
+    from robossm_ros.models.checkpoint import CheckpointError, load_policy
+
+    root, bags = corpus
+    ckpt = Path(shutil.copytree(tiny_checkpoint, open_tmp / "ckpt"))
+    task = open_tmp / "bags" / "some_task"
+    for i in range(2):
+        shutil.copytree(bags["good"], task / f"demo_{i:03d}")
+    weights = ckpt / "model.safetensors"
+    with unreadable(weights):
+        with pytest.raises(CheckpointError) as exc:
+            load_policy(ckpt)
+        expect_clear_error("train --init-from a checkpoint with unreadable weights",
+                           ["train", "--bags", str(open_tmp / "bags"), "--out", str(open_tmp / "run"), "--model",
+                            "robossm", "--image-size", str(SIZE), "--prompt-demos", "1", "--val-demos", "0",
+                            "--init-from", str(ckpt)], str(weights), "Permission denied")
+    assert str(exc.value) == f"{weights}: cannot be read (Permission denied)", exc.value
 
 
 # ------------------------------------------------------------------------------------ results file

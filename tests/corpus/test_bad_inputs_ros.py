@@ -202,6 +202,9 @@ def test_bad_inputs_to_running_policy_nodes(ros_install, prompt_bags, tmp_path):
                                       ["gamma", "INTEGER", "DOUBLE"]),
             "control_rate_hz 0.001": (start("e5", {"checkpoint": str(ckpt), "control_rate_hz": 0.001}),
                                       ["control_rate_hz must be in [1, 1000] Hz"]),
+            "prompt_bags:=[a,1] (a list rcl does not parse)": (  # issue 20: an RCLError traceback
+                start("e6", {"checkpoint": str(ckpt)}, ["--ros-args", "-p", "prompt_bags:=[a,1]"]),
+                ["prompt_bags:=[a,1]", "prompt_bags must be a list of strings"]),
         }
         procs = [lang, lock, unset] + [p for p, _ in failing.values()]
         with TestNode(launch.domain_id, "corpus_robot") as t:
@@ -277,14 +280,16 @@ def test_bad_inputs_to_running_policy_nodes(ros_install, prompt_bags, tmp_path):
                 assert dropped and got >= 2, (case, L.diag())
 
             # ------------------------------------------------------------- huge values, live
-            for value in (1e38, 1e300):
-                rejected = int(L.diag().get("rejected_observations", 0))
-                L.stream(3, joints=(8, value))
-                _wait(lambda: int(L.diag().get("rejected_observations", 0)) > rejected, 5)
-                assert int(L.diag().get("rejected_observations", 0)) > rejected, L.diag()
+            # over MAX_ABS_VALUE (1e6), the bound a bag's values have: dropped at conversion (issue 20: 1e7
+            # and 1e30 were answered)
+            for value in (1e7, 1e30, 1e38, 1e300):
+                dropped = int(L.diag().get("dropped_joint_states", 0))
+                huge = L.stream(3, joints=(8, value))
+                _wait(lambda: int(L.diag().get("dropped_joint_states", 0)) > dropped, 5)
+                assert int(L.diag().get("dropped_joint_states", 0)) > dropped and not L.answered(huge), L.diag()
                 got = keeps_answering(f"live: a {value:g} gripper value (then 20 valid)", n=20, need=5)
                 assert got >= 5
-            assert "rejected, state kept" in lang.log_text()
+            assert "field 'position' must be at most 1e+06 in magnitude" in lang.log_text()
 
             # ------------------------------------------------------------- a stamp 0.45 s ahead, a burst
             L.send(0, time.time_ns() + 450_000_000)
@@ -326,6 +331,8 @@ def test_bad_inputs_to_running_policy_nodes(ros_install, prompt_bags, tmp_path):
                     str(huge_bag), "at most 1e+06")
             refused("a prompt bag with a NaN joint", L.set_params({"prompt_bags": [str(nan_bag)]}),
                     str(nan_bag), "must be finite")
+            refused("one prompt bag listed 2000 times", L.set_params({"prompt_bags": [str(good)] * 2000}),
+                    "prompt_bags: 1999 demonstrations besides the 1", "at most 64")  # issue 20: 24 GB
             t0 = time.monotonic()
             refused("a symlink loop as prompt_bags", L.set_params({"prompt_bags": [str(loop_only)]}),
                     "no rosbag2 bags found")

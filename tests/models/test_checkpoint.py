@@ -66,11 +66,16 @@ def test_round_trip_is_exact(tmp_path, kind, variant, dtype):
     assert len(checkpoint_digest(tmp_path / "ckpt")) == 64
 
 
-def test_unset_normalisation_round_trips_as_unset(tmp_path):
+def test_unset_normalisation_is_saved_as_the_identity(tmp_path):
+    """A checkpoint always carries its statistics: a never-set normaliser is written as mean 0, std 1 (it
+    used to be written as null, and a null was served unnormalised without a word; now refused)."""
     p = RoboSSMPolicy(RoboSSMConfig.from_name("tiny"))
     save_policy(p, tmp_path)
-    assert json.loads((tmp_path / CONFIG_FILE).read_text())["normalization"] is None
-    assert not load_policy(tmp_path).normalizer.is_set
+    stats = json.loads((tmp_path / CONFIG_FILE).read_text())["normalization"]
+    assert stats == {"proprio": {"mean": [0.0] * 9, "std": [1.0] * 9}, "actions": {"mean": [0.0] * 7, "std": [1.0] * 7}}
+    q = load_policy(tmp_path)
+    assert q.normalization_stats() == p.normalization_stats()
+    np.testing.assert_array_equal(actions(p), actions(q))
 
 
 def test_weights_file_is_safetensors_without_normalizer(tmp_path):
@@ -110,6 +115,18 @@ JSON_CASES = [
     ("bad normalisation", lambda m: m["normalization"]["actions"].update(std=[0.0] * 7), r"normalization.*std"),
     ("bad dtype", lambda m: m.update(dtype="int8"), "dtype"),
     ("shape via config", lambda m: m["config"].update(d_model=48), r"shape"),
+    # issue 20: each used to fail inside the model's construction (TypeError, RuntimeError) or be served
+    ("float size", lambda m: m["config"].update(d_model=32.0), r"key 'config\.d_model' must be an integer, got 32\.0"),
+    ("huge size", lambda m: m["config"].update(d_model=1_000_000),
+     r"key 'config\.d_model' is 1000000; a checkpoint's sizes lie in \[0, 4096\]"),
+    ("huge encoder size", lambda m: m["config"]["encoder"].update(cnn_width=10**9), r"config\.encoder\.cnn_width"),
+    ("string size", lambda m: m["config"].update(n_layer="2"), r"config\.n_layer.*integer"),
+    ("bool flag as int", lambda m: m["config"].update(use_prompts=1), r"config\.use_prompts.*true or false"),
+    ("sizes in range, weights not", lambda m: m["config"].update(d_model=4096, n_layer=64, expand=8),
+     r"missing weight key"),  # refused from the file's header: the 108 GB model is never allocated
+    ("null normalisation", lambda m: m.update(normalization=None), r"key 'normalization' is null"),
+    ("tiny std", lambda m: m["normalization"]["actions"].update(std=[1e-40] * 7), r"normalization.*actions\.std.*1e-06"),
+    ("inf std", lambda m: m["normalization"]["proprio"].update(std=[float("inf")] * 9), r"normalization.*proprio\.std"),
 ]
 
 
@@ -119,6 +136,20 @@ def test_bad_config_json_names_file_and_key(saved, name, fn, match):
     with pytest.raises(CheckpointError, match=match) as exc:
         load_policy(saved)
     assert str(saved) in str(exc.value)
+
+
+def test_a_deep_or_huge_config_json_is_refused_naming_it(saved):
+    """Issue 20: nesting 100000 deep raised RecursionError; a config.json over MAX_CONFIG_BYTES is refused
+    before it is read."""
+    from robossm_ros.models.checkpoint import MAX_CONFIG_BYTES
+
+    cfg = saved / CONFIG_FILE
+    cfg.write_text('{"format_version": 1, "extra": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    with pytest.raises(CheckpointError, match=f"{cfg}: not valid JSON \\(nested too deep"):
+        load_policy(saved)
+    cfg.write_text(" " * (MAX_CONFIG_BYTES + 1) + "{}")
+    with pytest.raises(CheckpointError, match=f"{cfg}: {MAX_CONFIG_BYTES + 3} bytes, more than"):
+        load_policy(saved)
 
 
 def rename_one(t):

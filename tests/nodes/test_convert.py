@@ -1,4 +1,6 @@
 """Message <-> array conversion (message classes only: no rclpy context, no DDS)."""
+import re
+
 import numpy as np
 import pytest
 from sensor_msgs.msg import Image, JointState
@@ -72,6 +74,22 @@ def test_bad_joint_states():
     with pytest.raises(ConversionError, match=r"must be finite.*robot0_joint3"):
         convert.joint_state_to_arrays(JointState(name=names, position=[0.0, 0, float("nan")] + [0.0] * 6),
                                       "joint_states")
+
+
+@pytest.mark.parametrize("value", [1e7, -1e30, 1e300])
+def test_a_joint_value_a_bag_would_refuse_is_refused_live(value):
+    """Issue 20: 1e7 or 1e30 on joint_states was answered although a bag refuses any value over 1e6: both
+    apply MAX_ABS_VALUE (robossm_ros.data.episode), the one definition of the bound."""
+    from robossm_ros.data.episode import MAX_ABS_VALUE
+
+    names = list(convert.wire_contract().joint_names)
+    vals = [0.0] * 9
+    vals[8] = value
+    says = f"joint_states: field 'position' must be at most {MAX_ABS_VALUE:g} in magnitude, got {{'robot0_finger_joint2'"
+    with pytest.raises(ConversionError, match=re.escape(says)):
+        convert.joint_state_to_arrays(JointState(name=names, position=vals), "joint_states")
+    vals[8] = MAX_ABS_VALUE  # the bound itself is a value a bag may hold
+    assert convert.joint_state_to_arrays(JointState(name=names, position=vals), "joint_states")[1][1] == MAX_ABS_VALUE
 
 
 def test_action_round_trip_and_errors():

@@ -1,7 +1,7 @@
 """policy_node's parameter checks (pure, no ROS): values, prompt_bags forms, and reasons that name things."""
 import pytest
 
-from robossm_ros.nodes.params import bag_list, request_problem, validate_parameter
+from robossm_ros.nodes.params import bag_list, parameters, request_problem, validate_parameter
 
 DECLARED = {"gamma": ("DOUBLE", False), "mode": ("STRING", True), "prompt_bags": (None, False),
             "record_max_steps": ("INTEGER", False), "control_rate_hz": ("DOUBLE", False)}
@@ -93,3 +93,28 @@ def test_max_obs_age_is_finite_and_bounded():
     assert validate_parameter("max_obs_age_s", 0.5) is None
     for bad in (float("inf"), 1e300, 0.0, -1.0, float("nan")):
         assert "max_obs_age_s must be in (0, 3600] s" in validate_parameter("max_obs_age_s", bad)
+
+
+def test_undeclared_overrides_are_named_with_the_nearest_parameter():
+    from robossm_ros.nodes.params import undeclared_overrides
+
+    names = [p.name for p in parameters()]
+    assert undeclared_overrides(["gamma", "checkpoint"], names) is None
+    warning = undeclared_overrides(["gama", "gamma", "zzz"], names, "policy_node")
+    assert warning.startswith("policy_node has no parameter(s) 'gama' (did you mean 'gamma'?), 'zzz': ignored")
+
+
+def test_an_override_rcl_cannot_parse_is_one_line_naming_the_parameter_and_its_type():
+    from robossm_ros.nodes.params import override_parse_problem
+
+    types = {p.name: p.type_name for p in parameters()}
+    assert types["prompt_bags"] == "STRING_ARRAY" and types["gamma"] == "DOUBLE"
+    rcl = ("failed to initialize rcl: Couldn't parse parameter override rule: '-p policy_node:prompt_bags:=[a,1]'. "
+           "Error: Sequence should be of same type. Value type 'integer' do not belong at line_num 1, at "
+           "/project/src/parse.c:350, at /project/src/rcl/arguments.c:352")
+    msg = override_parse_problem(rcl, types)
+    assert msg.startswith("cannot parse the parameter override 'policy_node:prompt_bags:=[a,1]' (Sequence should be of "
+                          "same type. Value type 'integer' do not belong): prompt_bags must be a list of strings"), msg
+    assert "\n" not in msg and "parse.c" not in msg
+    assert override_parse_problem("failed to initialize rcl: bad, at /x.c:1", types) == \
+        "cannot parse the ROS arguments: failed to initialize rcl: bad"

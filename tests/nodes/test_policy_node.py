@@ -51,6 +51,50 @@ def test_the_node_takes_the_checkpoint_s_image_size_without_a_parameter(tmp_path
             rclpy.try_shutdown(context=ctx)
 
 
+def test_a_crop_box_larger_than_the_frames_is_named_in_the_diagnostics(tiny_checkpoint):
+    """Issue 20: a crop_box larger than the camera frame dropped every frame while the diagnostics said
+    "no message yet"; now they say the frames are dropped and why (in process: no topic traffic)."""
+    import rclpy
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.parameter import Parameter
+
+    from robossm_ros.nodes import convert
+    from robossm_ros.nodes.discovery import default_local_discovery
+    from robossm_ros.nodes.policy_node import PolicyNode
+    from robossm_ros.ros.launcher import DomainLease
+
+    ctx = rclpy.Context()
+    default_local_discovery()
+    with DomainLease() as lease:
+        rclpy.init(context=ctx, domain_id=lease.domain_id)
+        try:
+            node = PolicyNode(context=ctx, parameter_overrides=[
+                Parameter("checkpoint", value=str(tiny_checkpoint)), Parameter("autostart", value=False),
+                Parameter("agentview.crop_box", value=[0, 0, 640, 480])])
+            try:
+                assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.configure_error
+                assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+                frame = np.zeros((32, 32, 3), np.uint8)
+                for k in range(3):
+                    stamp = time.time_ns()
+                    node._on_image("agentview", convert.array_to_image(frame, stamp))
+                    node._on_image("wrist", convert.array_to_image(frame, stamp))
+                    node._on_joints(convert.arrays_to_joint_state(np.zeros(7), np.zeros(2), stamp))
+                node._control_tick()
+                published = []
+                node._pub_diag.publish = published.append
+                node._publish_diagnostics()
+                status = published[0].status[0]
+                assert status.level == status.WARN, status
+                assert status.message == ("every agentview message dropped (3 since its last valid one): "
+                                          "camera/agentview/image_raw: crop_box [0, 0, 640, 480] (x, y, width, "
+                                          "height) does not fit in a 32x32 (WxH) frame"), status.message
+            finally:
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
+
+
 def _diag(store):
     return store[-1] if store else {}
 
@@ -265,6 +309,29 @@ def test_policy_node_bad_checkpoint_exits_with_clear_error(ros_install, prompt_b
         bad = launch.start("policy_node", params={"checkpoint": str(tmp_path / "nope"), "gamma": 1.5})
         bad.proc.wait(60)
         assert bad.proc.returncode == 2 and "gamma (beta-scaling) must be in (0, 1], got 1.5" in bad.log_text()
+
+
+def test_start_up_parameter_typos_and_unparsable_overrides_are_named(ros_install, tmp_path):
+    """Issue 20: `-p gama:=0.5` was ignored without a word (each node now warns, naming every override it
+    does not have); `-p prompt_bags:=[a,1]` (a list rcl does not parse) ended in an RCLError traceback."""
+    with Launcher(install=ros_install, log_dir=tmp_path) as launch:
+        typo = launch.start("policy_node", params={"checkpoint": str(tmp_path / "nope")},
+                            extra_args=["--ros-args", "-p", "gama:=0.5", "-p", "wrist.crop:=[1,2]"])
+        mixed = launch.start("policy_node", params={"checkpoint": str(tmp_path / "nope")},
+                             extra_args=["--ros-args", "-p", "prompt_bags:=[a,1]"])
+        bridge = launch.start("sim_bridge_node", params={"mode": "bogus"},  # refused before any simulator
+                              extra_args=["--ros-args", "-p", "render_detial:=fast"])
+        for proc in (typo, mixed, bridge):
+            proc.proc.wait(120)
+            assert proc.proc.returncode == 2 and "Traceback" not in proc.log_text(), proc.log_text()
+        assert ("policy_node has no parameter(s) 'gama' (did you mean 'gamma'?), 'wrist.crop' (did you mean "
+                "'wrist.crop_box'?): ignored" in typo.log_text()), typo.log_text()
+        lines = [ln for ln in mixed.log_text().splitlines() if ln.startswith("policy_node: ")]
+        assert lines == ["policy_node: cannot parse the parameter override 'prompt_bags:=[a,1]' (Sequence should be "
+                         "of same type. Value type 'integer' do not belong): prompt_bags must be a list of strings, "
+                         "e.g. -p \"prompt_bags:=['first', 'second']\" (quote an item that reads as a number or "
+                         "bool)"], mixed.log_text()
+        assert "sim_bridge_node has no parameter(s) 'render_detial' (did you mean 'render_detail'?)" in bridge.log_text()
 
 
 def test_policy_node_serves_an_mtl_language_checkpoint(ros_install, prompt_bags, tmp_path):

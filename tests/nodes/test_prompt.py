@@ -56,6 +56,33 @@ def test_extend_equals_rebuild_and_clear(model_type, prompt_bags, tmp_path):
     assert _act(policy, grown.fresh_state(), ep_a).shape == (7,)  # acts with an empty prompt
 
 
+def test_a_prompt_holds_at_most_max_prompt_demos(prompt_bags, tmp_path):
+    """Issue 20: prompt_bags listing one bag 20000 times grew the node to 24 GB. The bags are counted
+    (a bag listed twice counts twice, live demos too) before any is read; beyond MAX_PROMPT_DEMOS the
+    change is refused naming prompt_bags and the prompt stays as it was."""
+    import time
+
+    from robossm_ros.nodes.params import MAX_PROMPT_DEMOS
+
+    bag_a, bag_b = map(str, prompt_bags)
+    pm = PromptManager(load_policy(make_tiny_checkpoint(tmp_path / "ck")), image_size=(32, 32))
+    pm.set_sources([bag_a])
+    t0 = time.perf_counter()
+    for sources in ([bag_a] + [bag_b] * MAX_PROMPT_DEMOS, [bag_b] * 20_000):  # an append; a rebuild
+        with pytest.raises(ValueError, match=rf"prompt_bags: \d+ demonstrations.*at most {MAX_PROMPT_DEMOS}"):
+            pm.set_sources(sources)
+    assert time.perf_counter() - t0 < 30  # refused from the paths: no bag read
+    assert pm.sources == [bag_a] and pm.n_demos == 1
+    pm.add_live(read_episode(bag_b))
+    with pytest.raises(ValueError, match=rf"{MAX_PROMPT_DEMOS} demonstrations besides the 1 the prompt keeps"):
+        pm.set_sources([bag_b] * MAX_PROMPT_DEMOS)  # a rebuild keeps the live demo: one too many
+    assert pm.n_demos == 2
+    pm.set_sources([bag_b] * (MAX_PROMPT_DEMOS - 1))  # at the cap: fine
+    assert pm.n_demos == MAX_PROMPT_DEMOS
+    with pytest.raises(ValueError, match="already holds 64 demonstrations"):
+        pm.add_live(read_episode(bag_b))
+
+
 def test_image_size_is_checked(prompt_bags, tmp_path):
     policy = load_policy(make_tiny_checkpoint(tmp_path / "ck"))
     pm = PromptManager(policy, image_size=(64, 64))

@@ -25,6 +25,33 @@ def test_latency_bench_reports_node_and_in_process_step(ros_install, tiny_checkp
     assert "in process:" in capsys.readouterr().out
 
 
+def test_the_node_is_given_a_resolved_checkpoint():
+    """`--checkpoint pretrained:NAME` (the help offers it) was passed on as the path ./pretrained:NAME."""
+    from robossm_ros.bench.ros_latency import node_params
+    from robossm_ros.models.checkpoint import PRETRAINED_DIR, pretrained_names
+
+    name = pretrained_names()[0]
+    params = node_params(f"pretrained:{name}", [], "lockstep", "cpu")
+    assert params["checkpoint"] == str((PRETRAINED_DIR / name).resolve())
+
+
+def test_latency_bench_fails_within_seconds_when_the_node_exits(ros_install, tiny_checkpoint, tmp_path, capsys):
+    """A node that cannot start (here: prompt bags of another image size than its checkpoint's) exits at
+    once; the bench used to wait 300 s for it to subscribe."""
+    import time
+
+    from robossm_ros.data.bag_write import write_episode
+    from robossm_ros.data.cli import synthetic_episode
+
+    bag = write_episode(tmp_path / "bag64", synthetic_episode(steps=6, image_size=64, seed=1))
+    t0 = time.monotonic()
+    rc = main(["--checkpoint", str(tiny_checkpoint), "--bags", str(bag), "--prefill-counts", "--prompt-demos", "1",
+               "--modes", "lockstep", "--duration", "2", "--install", str(ros_install)])
+    err = capsys.readouterr().err
+    assert rc == 1 and "error: policy_node exited" in err and "expected 32x32" in err, err
+    assert time.monotonic() - t0 < 120
+
+
 def test_latency_bench_with_robot_sized_cameras(ros_install, tiny_checkpoint, prompt_bags, tmp_path):
     """--camera: the probe plays 640x480 cameras (raw bgr8 and JPEG, best effort, with the shipped Fast DDS
     profile for frames over 512 KB); every observation is answered and the conversion cost is reported

@@ -65,6 +65,36 @@ def test_realtime_one_early_stamp_never_blocks_the_valid_ones():
     assert sync.take(200 * S).kind == "new"
 
 
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_an_input_whose_messages_are_all_dropped_says_why(lockstep):
+    """Issue 20: a crop_box larger than the camera frame dropped every frame while the diagnostics said
+    "no message yet"; now "missing" says the input's messages are dropped and why, until a valid one."""
+    why = "camera/agentview/image_raw: crop_box [0, 0, 640, 480] does not fit in a 64x64 (WxH) frame"
+    sync = ObservationSync(max_age_ns=S // 2, lockstep=lockstep)
+    for k in range(3):
+        sync.dropped("agentview", why)
+        sync.put("wrist", 10 * S + k, "w")
+        sync.put("joint_states", 10 * S + k, "j")
+    r = sync.take(10 * S + 3)
+    assert r.kind == "missing", r
+    assert r.detail == f"every agentview message dropped (3 since its last valid one): {why}"
+    if not lockstep:
+        _put_all(sync, 11 * S)
+        assert sync.take(11 * S).kind == "new"
+        sync.dropped("agentview", why)
+        sync.put("wrist", 12 * S, "w")
+        sync.put("joint_states", 12 * S, "j")
+        r = sync.take(12 * S)
+        assert r.kind == "stale" and r.detail.startswith(f"agentview is 1.00 s old (every agentview message dropped (1 "
+                                                         f"since its last valid one): {why})"), r.detail
+    _put_all(sync, 13 * S)  # a valid one: the drops are forgotten
+    assert sync.take(13 * S).kind == "new"
+    sync.reset()
+    assert sync.take(14 * S).detail.startswith("no message yet on agentview") or lockstep
+    with pytest.raises(KeyError):
+        sync.dropped("action", why)
+
+
 def test_lockstep_says_why_an_old_sample_is_dropped():
     sync = ObservationSync(max_age_ns=S, lockstep=True)
     _put_all(sync, 500)
