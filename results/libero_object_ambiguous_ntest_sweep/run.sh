@@ -36,3 +36,10 @@ robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
 robossm eval --offline --suite libero_object_ambiguous --checkpoint robossm_amb2_frozen=$D/runs/amb2_frozen/last \
   --checkpoint robossm_amb2_e2e_aux=$D/runs/amb2_e2e_aux/last --bags $D/prompts/libero_object_ambiguous \
   --prompt-demos 1,2,4 --queries 4 --threads 1 --out results/libero_object_ambiguous_offline/amb2
+
+# 2026-12-22: the third attempt's first checkpoint (results/libero_object_dart_training/run.sh: DART demos, the
+# encoder pre-trained on object positions), N_test = 4, 10 episodes per task, seed 0; config_dart.json.
+robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm_dart=$D/runs/dart_robossm/last \
+  --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 10 --seeds 0 --workers 2 --threads 1 \
+  --out results/libero_object_ambiguous_ntest_sweep
+robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
