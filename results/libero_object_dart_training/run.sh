@@ -33,3 +33,6 @@ robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
 #   robossm train --stage encoder --bags <the 9 task dirs of the alphabet-soup and bbq scenes> --epochs 1 \
 #     --max-batches 200 --batch-size 128 --lr 1e-3 --val-demos 2 --threads 1 [--keypoints 32 | --encoder frozen \
 #     --encoder-from pretrained:robossm_libero_object]
+# The probe of the shipped camera CNNs on the same frames (probe_shipped_log.csv):
+robossm train --stage encoder $common --out $D/runs/dart_probe --epochs 3 --batch-size 256 --lr 1e-3 --threads 2 \
+  --encoder frozen --encoder-from pretrained:robossm_libero_object
