@@ -36,3 +36,7 @@ robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
 # The probe of the shipped camera CNNs on the same frames (probe_shipped_log.csv):
 robossm train --stage encoder $common --out $D/runs/dart_probe --epochs 3 --batch-size 256 --lr 1e-3 --threads 2 \
   --encoder frozen --encoder-from pretrained:robossm_libero_object
+# Offline screen on the unseen tasks' prompt pool (results/libero_object_ambiguous_offline/dart/):
+robossm eval --offline --suite libero_object_ambiguous --checkpoint robossm_dart=$D/runs/dart_robossm/last \
+  --bags $D/prompts/libero_object_ambiguous --prompt-demos 1,2,4 --queries 4 --threads 1 \
+  --out results/libero_object_ambiguous_offline/dart
