@@ -33,10 +33,8 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from robossm_ros.data.bag_read import bag_render_detail
 from robossm_ros.data.episode import CAMERAS
 from robossm_ros.models.checkpoint import load_policy, save_policy
-from robossm_ros.models.normalization import normalization_from_arrays
 from robossm_ros.train.auxiliary import AUX_FILE, SCALE_M, ObjectPositionHead, object_centers
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
@@ -44,7 +42,7 @@ from robossm_ros.train.dataset import Augment
 from robossm_ros.train.factory import untrained_policy
 from robossm_ros.train.state import append_log_row, load_train_state, replace_checkpoint, save_train_state
 from robossm_ros.train.trainer import (cosine_lr, freeze_cameras, init_policy_from, recorded_config,
-                                       split_episodes, trainable_parameters)
+                                       run_episodes, trainable_parameters)
 
 VAL_CHUNK = 512  # held-out frames per validation forward
 
@@ -101,13 +99,7 @@ class EncoderPretrainer:
         if self.cache.object_pos is None:
             raise ValueError(f"stage encoder: no bag under {cfg.bags} records object poses (/object_poses); "
                              "regenerate the demos with robossm demos generate")
-        tasks = cfg.tasks or self.cache.tasks
-        self.train_eps, self.val_eps = split_episodes(self.cache, tasks, cfg.val_demos)
-        self.render_details = sorted({bag_render_detail(self.cache.episodes[i].bag)
-                                      for i in self.train_eps + self.val_eps})
-        self.stats = normalization_from_arrays([self.cache.frames(i)["proprio"] for i in self.train_eps],
-                                               [self.cache.frames(i)["actions"] for i in self.train_eps],
-                                               sources=[self.cache.episodes[i].bag for i in self.train_eps])
+        self.train_eps, self.val_eps, self.render_details, self.stats = run_episodes(self.cache, cfg)
         torch.manual_seed(cfg.seed)
         self.device = torch.device(cfg.device)
         self.policy = untrained_policy(cfg).to(self.device)
@@ -125,7 +117,8 @@ class EncoderPretrainer:
         self.train_set = FrameSet(self.cache, self.train_eps, Augment() if cfg.augment else None)
         self.val_set = FrameSet(self.cache, self.val_eps)
         if not len(self.train_set):
-            raise ValueError(f"stage encoder: no training frames in {cfg.bags} for tasks {tasks}")
+            raise ValueError(f"stage encoder: no training frames in {cfg.bags} "
+                             f"for tasks {cfg.tasks or self.cache.tasks}")
         self.params = trainable_parameters(self.policy) + list(self.head.parameters())
         self.opt = torch.optim.AdamW(self.params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
         per_epoch = math.ceil(len(self.train_set) / cfg.batch_size)

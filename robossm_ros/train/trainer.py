@@ -61,6 +61,19 @@ def split_episodes(cache, tasks: list[str], val_demos: int) -> tuple[list[int], 
     return train, val
 
 
+def run_episodes(cache, cfg: TrainConfig) -> tuple[list[int], list[int], list[str], dict]:
+    """A run's data: its training and validation episodes (:func:`split_episodes` over ``cfg.tasks``, or every
+    task of the cache), the simulator renderers that made their images (bag metadata; "" = not recorded) and
+    the normalisation statistics, from the training episodes only (std floored: a constant axis would
+    divide by zero)."""
+    train, val = split_episodes(cache, cfg.tasks or cache.tasks, cfg.val_demos)
+    render_details = sorted({bag_render_detail(cache.episodes[i].bag) for i in train + val})
+    stats = normalization_from_arrays([cache.frames(i)["proprio"] for i in train],
+                                      [cache.frames(i)["actions"] for i in train],
+                                      sources=[cache.episodes[i].bag for i in train])
+    return train, val, render_details, stats
+
+
 def trainable_parameters(policy) -> list:
     return [p for p in policy.parameters() if p.requires_grad]
 
@@ -143,15 +156,7 @@ class Trainer:
             dist.barrier()
         if self.rank != 0:
             self.cache = build_cache(cfg.bags, cache_dir, cfg.image_size, quiet=True)
-        tasks = cfg.tasks or self.cache.tasks
-        self.train_eps, self.val_eps = split_episodes(self.cache, tasks, cfg.val_demos)
-        # which simulator renderer made the training images (bag metadata; "" = not recorded)
-        self.render_details = sorted({bag_render_detail(self.cache.episodes[i].bag)
-                                      for i in self.train_eps + self.val_eps})
-        # from the training episodes only, std floored (a constant axis would divide by zero)
-        self.stats = normalization_from_arrays([self.cache.frames(i)["proprio"] for i in self.train_eps],
-                                               [self.cache.frames(i)["actions"] for i in self.train_eps],
-                                               sources=[self.cache.episodes[i].bag for i in self.train_eps])
+        self.train_eps, self.val_eps, self.render_details, self.stats = run_episodes(self.cache, cfg)
         language = None
         if cfg.language:
             language_fn = language_fn or embed_tasks
