@@ -10,7 +10,10 @@ horizontal plane, and classifies the episode:
   :data:`RADIUS_M` in xy;
 - ``near_other``: the nearest object is another item, within :data:`RADIUS_M`;
 - ``elsewhere``: no object within :data:`RADIUS_M`;
-- ``never_closed``: the gripper was never commanded to close.
+- ``never_closed``: the gripper was never commanded to close. The record then says how close the
+  end effector came to the target before the episode ended (``closest_xy_m``, ``closest_dz_m``: height
+  above the target's origin at that step, ``closest_step``): an arm that hovered above the object
+  reads small xy and large dz, one that never went there large xy.
 
 The candidates are the task's objects (``env.privileged()["objects"]``) less fixtures and the goal's
 containers (the basket: ``In milk_1 basket_1_contain_region`` makes ``basket_1`` a container), so
@@ -91,6 +94,7 @@ class GraspRecorder:
     def __init__(self, env):
         self.active = hasattr(env, "goal_predicates") and hasattr(env, "raw")
         self.target, self.exclude, self._result = None, set(), None
+        self._closest: dict | None = None  # the end effector's closest xy approach to the target so far
         if self.active:
             raw = env.raw
             objects = list(getattr(raw, "objects_dict", {})) + list(getattr(raw, "fixtures_dict", {}))
@@ -99,18 +103,31 @@ class GraspRecorder:
 
     def observe(self, step: int, obs: dict, action) -> None:
         """``action`` (clipped) was commanded at ``step`` (1-based) from observation ``obs``."""
-        if not self.active or self._result is not None or float(action[6]) <= 0.0:
+        if not self.active or self._result is not None:
             return
         priv = obs.get("privileged")
         if priv is None:
             return
+        if float(action[6]) <= 0.0:
+            self._track_closest(step, priv)
+            return
         self._result = {**classify(priv["eef_pos"], priv["objects"], self.target, self.exclude), "step": int(step)}
+
+    def _track_closest(self, step: int, priv: dict) -> None:
+        obj = priv["objects"].get(self.target) if self.target else None
+        if obj is None:
+            return
+        eef, pos = np.asarray(priv["eef_pos"], np.float64), np.asarray(obj["pos"], np.float64)
+        xy = float(np.hypot(*(eef[:2] - pos[:2])))
+        if self._closest is None or xy < self._closest["closest_xy_m"]:
+            self._closest = {"closest_xy_m": round(xy, 4), "closest_dz_m": round(float(eef[2] - pos[2]), 4),
+                             "closest_step": int(step)}
 
     def result(self) -> dict | None:
         if not self.active:
             return None
         if self._result is None:
-            return {"class": "never_closed", "target": self.target}
+            return {"class": "never_closed", "target": self.target, **(self._closest or {})}
         return self._result
 
 

@@ -71,7 +71,13 @@ def test_grasp_classifier_on_synthetic_privileged_state():
     assert rec.result() == {"class": "never_closed", "target": "milk_1"}
     obs = {"privileged": {"eef_pos": np.array([0.105, 0.0, 0.1]), "objects": OBJECTS}}
     far = {"privileged": {"eef_pos": np.array([-0.1, 0.05, 0.1]), "objects": OBJECTS}}
-    rec.observe(1, far, np.array([0, 0, 0, 0, 0, 0, -1.0]))  # open: nothing recorded
+    rec.observe(1, far, np.array([0, 0, 0, 0, 0, 0, -1.0]))  # open: only the approach is tracked
+    hover = grasp.GraspRecorder(Env())
+    above = {"privileged": {"eef_pos": np.array([-0.09, 0.05, 0.3]), "objects": OBJECTS}}  # over the milk
+    for step, o in enumerate((obs, above, obs), 1):
+        hover.observe(step, o, np.array([0, 0, 0, 0, 0, 0, -1.0]))
+    assert hover.result() == {"class": "never_closed", "target": "milk_1", "closest_xy_m": 0.01,
+                              "closest_dz_m": 0.24, "closest_step": 2}
     rec.observe(2, obs, np.array([0, 0, 0, 0, 0, 0, 0.7]))  # the first close
     rec.observe(3, far, np.array([0, 0, 0, 0, 0, 0, 1.0]))  # later closes do not overwrite it
     got = rec.result()
