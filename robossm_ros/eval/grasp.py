@@ -12,8 +12,9 @@ horizontal plane, and classifies the episode:
 - ``elsewhere``: no object within :data:`RADIUS_M`;
 - ``never_closed``: the gripper was never commanded to close. The record then says how close the
   end effector came to the target before the episode ended (``closest_xy_m``, ``closest_dz_m``: height
-  above the target's origin at that step, ``closest_step``): an arm that hovered above the object
-  reads small xy and large dz, one that never went there large xy.
+  above the target's origin at that step, ``closest_step``) and to any other item (``closest_other``,
+  ``closest_other_xy_m``, ``closest_other_dz_m``): an arm that hovered above the target reads small xy
+  and large dz, one that went for another item a small ``closest_other_xy_m``.
 
 The candidates are the task's objects (``env.privileged()["objects"]``) less fixtures and the goal's
 containers (the basket: ``In milk_1 basket_1_contain_region`` makes ``basket_1`` a container), so
@@ -94,7 +95,7 @@ class GraspRecorder:
     def __init__(self, env):
         self.active = hasattr(env, "goal_predicates") and hasattr(env, "raw")
         self.target, self.exclude, self._result = None, set(), None
-        self._closest: dict | None = None  # the end effector's closest xy approach to the target so far
+        self._closest: dict = {}  # the end effector's closest xy approach so far: to the target, to any other item
         if self.active:
             raw = env.raw
             objects = list(getattr(raw, "objects_dict", {})) + list(getattr(raw, "fixtures_dict", {}))
@@ -114,20 +115,32 @@ class GraspRecorder:
         self._result = {**classify(priv["eef_pos"], priv["objects"], self.target, self.exclude), "step": int(step)}
 
     def _track_closest(self, step: int, priv: dict) -> None:
-        obj = priv["objects"].get(self.target) if self.target else None
-        if obj is None:
-            return
-        eef, pos = np.asarray(priv["eef_pos"], np.float64), np.asarray(obj["pos"], np.float64)
-        xy = float(np.hypot(*(eef[:2] - pos[:2])))
-        if self._closest is None or xy < self._closest["closest_xy_m"]:
-            self._closest = {"closest_xy_m": round(xy, 4), "closest_dz_m": round(float(eef[2] - pos[2]), 4),
-                             "closest_step": int(step)}
+        eef = np.asarray(priv["eef_pos"], np.float64)
+        for name, obj in priv["objects"].items():
+            if name in self.exclude:
+                continue
+            key = "closest" if name == self.target else "closest_other"
+            pos = np.asarray(obj["pos"], np.float64)
+            xy = float(np.hypot(*(eef[:2] - pos[:2])))
+            if key not in self._closest or xy < self._closest[key]["xy"]:
+                self._closest[key] = {"xy": xy, "dz": float(eef[2] - pos[2]), "step": int(step), "name": name}
+
+    def _closest_record(self) -> dict:
+        out = {}
+        if "closest" in self._closest:
+            c = self._closest["closest"]
+            out |= {"closest_xy_m": round(c["xy"], 4), "closest_dz_m": round(c["dz"], 4), "closest_step": c["step"]}
+        if "closest_other" in self._closest:
+            c = self._closest["closest_other"]
+            out |= {"closest_other": c["name"], "closest_other_xy_m": round(c["xy"], 4),
+                    "closest_other_dz_m": round(c["dz"], 4)}
+        return out
 
     def result(self) -> dict | None:
         if not self.active:
             return None
         if self._result is None:
-            return {"class": "never_closed", "target": self.target, **(self._closest or {})}
+            return {"class": "never_closed", "target": self.target, **self._closest_record()}
         return self._result
 
 

@@ -77,7 +77,8 @@ def test_grasp_classifier_on_synthetic_privileged_state():
     for step, o in enumerate((obs, above, obs), 1):
         hover.observe(step, o, np.array([0, 0, 0, 0, 0, 0, -1.0]))
     assert hover.result() == {"class": "never_closed", "target": "milk_1", "closest_xy_m": 0.01,
-                              "closest_dz_m": 0.24, "closest_step": 2}
+                              "closest_dz_m": 0.24, "closest_step": 2, "closest_other": "ketchup_1",
+                              "closest_other_xy_m": 0.005, "closest_other_dz_m": 0.05}
     rec.observe(2, obs, np.array([0, 0, 0, 0, 0, 0, 0.7]))  # the first close
     rec.observe(3, far, np.array([0, 0, 0, 0, 0, 0, 1.0]))  # later closes do not overwrite it
     got = rec.result()
