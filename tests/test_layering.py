@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "robossm_ros"
 
 LAYERS = {
-    "core": {"__init__", "models", "data", "sim", "train", "eval", "jsonl", "resources", "workers"},
+    "core": {"__init__", "config", "models", "data", "sim", "train", "eval", "jsonl", "resources", "workers"},
     "nodes": {"nodes"},
     "ros": {"ros"},
     "entry": {"cli", "bench"},

@@ -30,7 +30,7 @@ import torch
 
 from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
-from robossm_ros.data.episode import CAMERAS
+from robossm_ros.data.episode import CAMERAS, IMAGE_SIZE
 from robossm_ros.models.checkpoint import save_policy
 from robossm_ros.models.encoders import FEATURE_SUFFIX
 from robossm_ros.models.longhorn import fused_available, longhorn_core
@@ -38,7 +38,7 @@ from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import collate
 from robossm_ros.train.trainer import Trainer, trainable_parameters
 
-IMAGE_SIZE = {"cpu": 64, "paper": 128, "tiny": 32}  # tiny: tests only
+PRESET_IMAGE_SIZE = {"cpu": IMAGE_SIZE, "paper": 128, "tiny": 32}  # per size preset; tiny: tests only
 
 
 def synthetic_bags(root: Path, image_size: int, demo_len: int, tasks: int = 2, demos: int = 4) -> Path:
@@ -139,7 +139,7 @@ def _parts(trainer: Trainer, ks: list[int], reps: int) -> dict:
 def _trainer(bags: Path, work: Path, model: str, size: str, encoder: str, scan: str, threads: int,
              prompt_demos: int, encoder_from: str, copies: int) -> Trainer:
     cfg = TrainConfig(bags=[str(bags)], out=str(work / f"{model}_{size}_{encoder}_{scan}"), model=model, size=size,
-                      image_size=IMAGE_SIZE[size], prompt_demos=prompt_demos, val_demos=0, epochs=1,
+                      image_size=PRESET_IMAGE_SIZE[size], prompt_demos=prompt_demos, val_demos=0, epochs=1,
                       batch_size=4, threads=threads, cache_dir=str(work / f"cache_{size}"), encoder=encoder,
                       encoder_from=encoder_from, feature_copies=copies)
     t = Trainer(cfg, quiet=True)
@@ -175,7 +175,7 @@ def run(models=("robossm", "icrt"), configs=("cpu", "paper"), threads: int = 2, 
                f"{'backbone':>8s} {'(scan)':>7s} {'head':>6s} {'optim':>6s} | {'e2e+fused':>9s}")
         print(hdr)
         for size in configs:
-            src = Path(bags) if bags else synthetic_bags(work / f"bags_{size}", IMAGE_SIZE[size], demo_len)
+            src = Path(bags) if bags else synthetic_bags(work / f"bags_{size}", PRESET_IMAGE_SIZE[size], demo_len)
             for model in models:
                 base = _trainer(src, work, model, size, "end_to_end", "blockwise", threads, prompt_demos, "", 0)
                 torch.manual_seed(0)
