@@ -10,14 +10,21 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from robossm_ros.data.episode import IMAGE_SIZE
-from robossm_ros.resources import data_root
+from robossm_ros.config import add_options, build, option
 from robossm_ros.sim import suites
-from robossm_ros.sim.action_noise import NOISE_SCHEDULES
-from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS
-from robossm_ros.sim.demos import GenerateConfig, expert_rates, format_generate_table, format_rates_table, generate
+from robossm_ros.sim.demos import (GenerateConfig, RatesConfig, expert_rates, format_generate_table,
+                                   format_rates_table, generate)
+
+
+@dataclass
+class DemosOutput:
+    """How ``robossm demos generate`` and ``rates`` report besides their table."""
+
+    progress: bool = option(True, help="a progress bar")
+    json: Path | None = option(None, help="also write the per-task table as JSON")
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -26,45 +33,11 @@ def register(parser: argparse.ArgumentParser) -> None:
 
     g = sub.add_parser("generate",
                        help="run the experts, keep the successes, write one bag per demo")
-    g.add_argument("--suite", required=True, help="project suite (see `robossm demos suites`)")
-    g.add_argument("--tasks", nargs="+", default=None, help="subset of the suite's task names")
-    g.add_argument("--split", choices=("train", "test", "all"), default="all")
-    g.add_argument("--per-task", type=int, default=10, help="demos per task (existing bags count)")
-    g.add_argument("--out", type=Path, default=data_root() / "demos",
-                   help="dataset root; bags go to OUT/<suite>/<task>/demo_<init:03d> "
-                        "(default $ROBOSSM_DATA/demos)")
-    g.add_argument("--workers", type=int, default=1, help="simulator processes (one env each)")
-    g.add_argument("--image-size", type=int, default=IMAGE_SIZE, help="camera resolution in pixels")
-    g.add_argument("--seed", type=int, default=0, help="expert randomness seed")
-    g.add_argument("--scenes", choices=("libero", "sampled"), default="libero",
-                   help="libero: LIBERO's 50 fixed init states (the evaluation scenes); sampled: "
-                        "fresh scenes from the task's placement sampler (indices 1000+), e.g. "
-                        "prompt demos of a test task that leave every evaluation scene unused")
-    g.add_argument("--render-detail", choices=RENDER_DETAILS, default=RENDER_DETAIL,
-                   help="what the cameras draw: full (every mesh as shipped) or fast (visual meshes "
-                        "reduced, same physics; see README Rendering); recorded in each bag")
-    g.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
-                   help="DART: add Gaussian noise of this std (action units, 1 = 5 cm / 0.5 rad per step; "
-                        "0..1) to the arm part of every executed action; the bag records the expert's clean "
-                        "action (default 0: none)")
-    g.add_argument("--noise-schedule", choices=NOISE_SCHEDULES, default="constant",
-                   help="constant: every demo uses SIGMA; uniform: each demo draws its own from U(0, SIGMA)")
-    g.add_argument("--hold-jitter", type=int, default=0, metavar="STEPS",
-                   help="add up to STEPS random steps to each pause of the expert's script, so grasps "
-                        "close at more varied steps (default 0)")
-    g.add_argument("--no-progress", action="store_true", help="no progress bar")
-    g.add_argument("--json", type=Path, default=None, help="also write the per-task table as JSON")
+    add_options(g, GenerateConfig, DemosOutput)
     g.set_defaults(func=_generate)
 
     r = sub.add_parser("rates", help="expert success rate per task (no cameras, nothing written)")
-    r.add_argument("--suite", required=True)
-    r.add_argument("--tasks", nargs="+", default=None)
-    r.add_argument("--split", choices=("train", "test", "all"), default="all")
-    r.add_argument("--init-states", type=int, default=20, help="init states 0..N-1 per task")
-    r.add_argument("--workers", type=int, default=1)
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--no-progress", action="store_true")
-    r.add_argument("--json", type=Path, default=None, help="also write the table as JSON")
+    add_options(r, RatesConfig, DemosOutput)
     r.set_defaults(func=_rates)
 
     s = sub.add_parser("suites", help="list the suites, their tasks and split")
@@ -73,18 +46,14 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _generate(args) -> int:
+    output = build(DemosOutput, args)
     try:
-        cfg = GenerateConfig(suite=args.suite, out=args.out, per_task=args.per_task,
-                             tasks=args.tasks, split=args.split, workers=args.workers,
-                             image_size=args.image_size, seed=args.seed,
-                             scenes=args.scenes, render_detail=args.render_detail,
-                             action_noise=args.action_noise, noise_schedule=args.noise_schedule,
-                             hold_jitter=args.hold_jitter)
+        cfg = build(GenerateConfig, args)
     except (KeyError, ValueError) as exc:
-        print(f"robossm demos generate: {exc}", file=sys.stderr)
+        print(f"robossm demos generate: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    stats = generate(cfg, progress=not args.no_progress)
+    stats = generate(cfg, progress=output.progress)
     wall = time.perf_counter() - t0
     print(format_generate_table(stats))
     written = sum(s.written for s in stats)
@@ -94,8 +63,8 @@ def _generate(args) -> int:
     for s in stats:
         for note in s.notes:
             print(f"note: {note}")
-    if args.json:
-        _write_json(args.json, {"suite": cfg.suite, "wall_s": wall, "workers": cfg.workers,
+    if output.json:
+        _write_json(output.json, {"suite": cfg.suite, "wall_s": wall, "workers": cfg.workers,
                                 "image_size": cfg.image_size, "seed": cfg.seed,
                                 "render_detail": cfg.render_detail, "action_noise": cfg.action_noise,
                                 "noise_schedule": cfg.noise_schedule, "hold_jitter": cfg.hold_jitter,
@@ -108,23 +77,20 @@ def _generate(args) -> int:
 
 
 def _rates(args) -> int:
+    output = build(DemosOutput, args)
     try:
-        tasks = args.tasks or suites.list_tasks(args.suite, args.split)
-        unknown = [t for t in tasks if t not in suites.list_tasks(args.suite)]
-        if unknown:
-            raise ValueError(f"tasks not in suite {args.suite!r}: {unknown}")
+        cfg = build(RatesConfig, args)
     except (KeyError, ValueError) as exc:
-        print(f"robossm demos rates: {exc}", file=sys.stderr)
+        print(f"robossm demos rates: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    stats = expert_rates(args.suite, tasks, args.init_states, args.workers, args.seed,
-                         progress=not args.no_progress)
-    print(format_rates_table(args.suite, stats))
-    print(f"({time.perf_counter() - t0:.0f} s, init states 0..{args.init_states - 1}, "
-          f"seed {args.seed}, {args.workers} worker(s))")
-    if args.json:
-        _write_json(args.json, {"suite": args.suite, "init_states": args.init_states,
-                                "seed": args.seed, "tasks": [_row(s) for s in stats]})
+    stats = expert_rates(cfg, progress=output.progress)
+    print(format_rates_table(cfg.suite, stats))
+    print(f"({time.perf_counter() - t0:.0f} s, init states 0..{cfg.init_states - 1}, "
+          f"seed {cfg.seed}, {cfg.workers} worker(s))")
+    if output.json:
+        _write_json(output.json, {"suite": cfg.suite, "init_states": cfg.init_states,
+                                  "seed": cfg.seed, "tasks": [_row(s) for s in stats]})
     return 0
 
 

@@ -33,12 +33,19 @@ from tqdm import tqdm
 
 from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.contract import load_contract
-from robossm_ros.data.episode import IMAGE_SIZE, Episode, EpisodeInfo, ObjectPoses, check_image_size
+from robossm_ros.config import check_fields, option
+from robossm_ros.data.episode import IMAGE_SIZE, IMAGE_SIZE_RANGE, Episode, EpisodeInfo, ObjectPoses
 from robossm_ros.sim import suites as _suites
-from robossm_ros.sim.action_noise import ARM_DIMS, ActionNoise
+from robossm_ros.resources import data_root
+from robossm_ros.sim.action_noise import ARM_DIMS, NOISE_SCHEDULES, ActionNoise
 from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE, LiberoEnv  # cheap: libero loads on first env
-from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail
+from robossm_ros.sim.render_detail import RENDER_DETAIL, render_detail_option
 from robossm_ros.workers import die_with_parent
+
+LIBERO_INIT_STATES = 50
+"""Fixed init states LIBERO ships per task (0..49): the scenes evaluation starts from."""
+SCENES = ("libero", "sampled")
+"""Where a task's demos start: LIBERO's fixed init states, or scenes from the task's placement sampler."""
 
 
 def demo_path(out: str | Path, suite: str, task: str, init_state_index: int) -> Path:
@@ -293,41 +300,70 @@ def _close_worker_env() -> None:
 
 
 # ----------------------------------------------------------------------------- driver side
+def _chosen_tasks(cfg) -> list[str]:
+    """The tasks a config of ``suite``, ``tasks``, ``split`` runs, after checking its fields.
+
+    Raises:
+        KeyError: an unknown suite; FieldError / ValueError: a field outside its range, an unknown task.
+    """
+    suite = _suites.get_suite(cfg.suite)
+    check_fields(cfg)
+    if not cfg.tasks:
+        return suite.tasks(cfg.split)
+    unknown = [t for t in cfg.tasks if t not in suite.tasks("all")]
+    if unknown:
+        raise ValueError(f"tasks not in suite {cfg.suite!r}: {unknown}; its tasks: {suite.tasks('all')}")
+    return list(cfg.tasks)
+
+
+@dataclass
+class RatesConfig:
+    """``robossm demos rates`` settings: the expert's success per task (no cameras, nothing written)."""
+
+    suite: str = option(help="project suite (see `robossm demos suites`)")
+    tasks: list[str] | None = option(None, help="subset of the suite's task names (default: all of --split)")
+    split: str = option("all", choices=_suites.SPLITS, help="which of the suite's tasks")
+    init_states: int = option(20, range=(1, LIBERO_INIT_STATES), help="init states 0..N-1 per task")
+    workers: int = option(1, range=(1, None), help="simulator processes (one env each)")
+    seed: int = option(0, help="expert randomness seed (per attempt: seed, task, init state)")
+
+    def __post_init__(self):
+        self.tasks = _chosen_tasks(self)
+
+
 @dataclass
 class GenerateConfig:
-    """``robossm demos generate`` settings."""
+    """``robossm demos generate`` settings (its options are these fields, robossm_ros/config.py)."""
 
-    suite: str
-    """Project suite (suites.yaml)."""
-    out: Path
-    """Dataset root; bags go to OUT/<suite>/<task>/demo_<init:03d>."""
-    per_task: int = 10
-    """Demos wanted per task (existing ones count)."""
-    tasks: list[str] | None = None
-    """Subset of the suite's tasks (default: all of ``split``)."""
-    split: str = "all"
-    """train, test or all."""
-    workers: int = 1
-    """Simulator processes (one env each); throughput grows about linearly up to one per core."""
-    image_size: int = IMAGE_SIZE
-    """Camera resolution (square), in ``robossm_ros.data.episode.IMAGE_SIZE_RANGE``."""
-    seed: int = 0
-    """Expert randomness seed (per attempt: seed, task, init state)."""
-    max_init_states: int = 50
-    """How many of LIBERO's init states may be tried per task."""
-    scenes: str = "libero"
-    """``libero``: LIBERO's 50 fixed init states (0..49), the scenes evaluation starts from;
-    ``sampled``: fresh scenes from the task's placement sampler (indices 1000, 1001, ...), e.g.
-    for prompt demonstrations of a test task that leave all 50 evaluation scenes unused."""
-    render_detail: str = RENDER_DETAIL
-    """What the cameras draw (robossm_ros.sim.render_detail): full or fast; recorded in each bag."""
-    action_noise: float = 0.0
-    """DART-style noise: std of the Gaussian added to the 6 arm components of each executed action
-    (action units, 1 = 5 cm / 0.5 rad per step; in [0, 1]); the bag records the clean expert action."""
-    noise_schedule: str = "constant"
-    """constant: every demo uses ``action_noise``; uniform: each draws its own from U(0, action_noise)."""
-    hold_jitter: int = 0
-    """Up to this many extra steps, at random, added to each pause of the expert's script (steps >= 0)."""
+    suite: str = option(help="project suite (see `robossm demos suites`)")
+    out: Path | None = option(None, help="dataset root; bags go to OUT/<suite>/<task>/demo_<init:03d> "
+                                         "(default: $ROBOSSM_DATA/demos)")
+    per_task: int = option(10, range=(1, None), help="demos wanted per task (existing bags count)")
+    tasks: list[str] | None = option(None, help="subset of the suite's task names (default: all of --split)")
+    split: str = option("all", choices=_suites.SPLITS, help="which of the suite's tasks")
+    workers: int = option(1, range=(1, None),
+                          help="simulator processes (one env each); throughput grows about linearly up to one "
+                               "per core")
+    image_size: int = option(IMAGE_SIZE, range=IMAGE_SIZE_RANGE, help="camera resolution (square) in pixels")
+    seed: int = option(0, help="expert randomness seed (per attempt: seed, task, init state)")
+    max_init_states: int = option(LIBERO_INIT_STATES, range=(1, None),
+                                  help="how many of the task's scenes may be tried (sampled scenes: at least "
+                                       "2 x --per-task + 10)")
+    scenes: str = option("libero", choices=SCENES,
+                         help=f"libero: LIBERO's {LIBERO_INIT_STATES} fixed init states, the scenes evaluation "
+                              "starts from; sampled: fresh scenes from the task's placement sampler (indices "
+                              "1000+), e.g. prompt demos of a test task that leave every evaluation scene unused")
+    render_detail: str = render_detail_option("in each bag")
+    action_noise: float = option(0.0, metavar="SIGMA",
+                                 help="DART: std of the Gaussian added to the 6 arm components of each executed "
+                                      "action (action units, 1 = 5 cm / 0.5 rad per step; 0..1); the bag records "
+                                      "the expert's clean action")
+    noise_schedule: str = option("constant", choices=NOISE_SCHEDULES,
+                                 help="constant: every demo uses SIGMA; uniform: each demo draws its own from "
+                                      "U(0, SIGMA)")
+    hold_jitter: int = option(0, range=(0, None), metavar="STEPS",
+                              help="add up to STEPS random steps to each pause of the expert's script, so grasps "
+                                   "close at more varied steps")
 
     @property
     def noise(self) -> ActionNoise:
@@ -345,33 +381,15 @@ class GenerateConfig:
         return k if self.scenes == "libero" else SAMPLED_SCENE_BASE + k
 
     def __post_init__(self):
-        self.out = Path(self.out)
-        suite = _suites.get_suite(self.suite)
-        all_tasks = suite.tasks(self.split)
-        if self.tasks:
-            unknown = [t for t in self.tasks if t not in suite.tasks("all")]
-            if unknown:
-                raise ValueError(f"tasks not in suite {self.suite!r}: {unknown}; "
-                                 f"its tasks: {suite.tasks('all')}")
-            all_tasks = [t for t in self.tasks]
-        self.tasks = all_tasks
-        if self.per_task < 1:
-            raise ValueError(f"per_task must be >= 1, got {self.per_task}")
-        if self.scenes not in ("libero", "sampled"):
-            raise ValueError(f"scenes must be 'libero' or 'sampled', got {self.scenes!r}")
-        if self.scenes == "libero" and not 1 <= self.per_task <= self.max_init_states <= 50:
-            raise ValueError(f"need 1 <= per_task ({self.per_task}) <= max_init_states "
-                             f"({self.max_init_states}) <= 50 (LIBERO has 50 init states per task;"
-                             f" --scenes sampled draws more)")
+        self.out = data_root() / "demos" if self.out is None else Path(self.out)
+        self.tasks = _chosen_tasks(self)
+        if self.scenes == "libero" and not self.per_task <= self.max_init_states <= LIBERO_INIT_STATES:
+            raise ValueError(f"need 1 <= per_task ({self.per_task}) <= max_init_states ({self.max_init_states}) "
+                             f"<= {LIBERO_INIT_STATES} (LIBERO has {LIBERO_INIT_STATES} init states per task; "
+                             f"--scenes sampled draws more)")
         if self.scenes == "sampled":
             self.max_init_states = max(self.max_init_states, 2 * self.per_task + 10)
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
-        self.image_size = check_image_size(self.image_size)
-        self.render_detail = check_render_detail(self.render_detail)
-        ActionNoise(self.action_noise, self.noise_schedule)  # raises naming a bad sigma or schedule
-        if self.hold_jitter < 0:
-            raise ValueError(f"hold_jitter must be >= 0 steps, got {self.hold_jitter}")
+        ActionNoise(self.action_noise, self.noise_schedule)  # raises naming a bad sigma
 
 
 @dataclass
@@ -509,19 +527,15 @@ def generate(cfg: GenerateConfig, writer: Callable | None = None, progress: bool
     return [stats[t] for t in cfg.tasks]
 
 
-def expert_rates(suite: str, tasks: list[str] | None = None, init_states: int = 20,
-                 workers: int = 1, seed: int = 0, progress: bool = True) -> list[TaskStats]:
-    """Expert success per task over init states ``0 .. init_states-1`` (no cameras, no bags).
+def expert_rates(cfg: RatesConfig, progress: bool = True) -> list[TaskStats]:
+    """Expert success per task over init states ``0 .. cfg.init_states-1`` (no cameras, no bags).
 
     Returns:
         one :class:`TaskStats` per task (attempts, successes, lengths, failed_inits).
     """
-    s = _suites.get_suite(suite)
-    tasks = tasks or s.tasks("all")
-    if not 1 <= init_states <= 50:
-        raise ValueError(f"init_states must be in [1, 50], got {init_states}")
+    suite, tasks, workers, seed = cfg.suite, cfg.tasks, cfg.workers, cfg.seed
     stats = {t: TaskStats(t) for t in tasks}
-    jobs = [(t, i) for t in tasks for i in range(init_states)]
+    jobs = [(t, i) for t in tasks for i in range(cfg.init_states)]
     runner = _Runner(workers)
     bar = tqdm(total=len(jobs), desc=f"expert {suite}", unit="ep", disable=not progress,
                dynamic_ncols=True)

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robossm_ros.config import option
 from robossm_ros.resources import data_root
 
 RENDER_DETAILS = ("full", "fast")
@@ -57,6 +58,13 @@ MAX_EDGE_M = 0.25
 MuJoCo lights per vertex (Gouraud): a table top re-triangulated into a few large faces under a spot
 light is shaded differently, although its shape is the same."""
 _ALGORITHM = "weld-pos-uv(-normal)+meshopt_simplify+nearest-stored-normal-maxedge-v3"  # part of every cache key
+
+
+def render_detail_option(recorded: str):
+    """The config field of a renderer choice (robossm_ros/config.py), ``recorded`` saying where it is kept."""
+    return option(RENDER_DETAIL, choices=RENDER_DETAILS,
+                  help=f"what the simulator's cameras draw: full (every mesh as shipped) or fast (visual meshes "
+                       f"reduced, same physics; README Rendering); recorded {recorded}")
 
 
 def check_render_detail(value: str, where: str = "render_detail") -> str:

@@ -265,7 +265,7 @@ def test_noisy_demo_records_the_clean_expert_action(tmp_path):
 
     with pytest.raises(ValueError, match=r"sigma must be in \[0, 1\]"):
         GenerateConfig(suite="libero_object", out=tmp_path, action_noise=1.5)
-    with pytest.raises(ValueError, match="noise schedule"):
+    with pytest.raises(ValueError, match="noise_schedule"):
         GenerateConfig(suite="libero_object", out=tmp_path, action_noise=0.2, noise_schedule="ramp")
     with pytest.raises(ValueError, match="hold_jitter"):
         GenerateConfig(suite="libero_object", out=tmp_path, hold_jitter=-1)
