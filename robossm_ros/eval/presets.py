@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from robossm_ros.sim.suites import DEFAULT_SUITE
+
 
 @dataclass(frozen=True)
 class Preset:
@@ -22,14 +24,15 @@ class Preset:
         x: the swept variable on the plot: prompt_demos | dilation | gamma | label.
         prompt_demos, dilation, gamma: the grid (product over all three).
         title: plot title (the paper figure it reproduces).
-        partial_credit: score = fraction of goal predicates achieved (LIBERO-Long).
         match_train: N_test = the checkpoint's own N_train (in-distribution, Fig. 7).
         tsne: latent t-SNE plots (prompt vs. rollout) of the first this-many episodes of each point.
         split: the suite's split evaluated (test: unseen tasks; train: the prompt swap's seen scenes).
         prompt_swap: every task run with its own and with another task's prompt from the same scene
             (robossm_ros/eval/swap.py); curves ``<label>_right`` / ``<label>_wrong``.
         tasks_per_scene: evaluate the first this-many tasks of each scene (0: all), prompt swap only.
-        episodes, seeds: defaults of --episodes / --seeds (None: 20 and 0,1,2, the paper's).
+        episodes, seeds: defaults of --episodes / --seeds (the paper's: 20 episodes, seeds 0,1,2).
+
+    How an episode is scored (0/1, or partial credit) is the suite's (robossm_ros.sim.suites).
     """
 
     suite: str
@@ -38,16 +41,19 @@ class Preset:
     prompt_demos: tuple[int, ...] = (2,)
     dilation: tuple[int, ...] = (1,)
     gamma: tuple[float, ...] = (1.0,)
-    partial_credit: bool = False
     match_train: bool = False
     tsne: int = 0
     notes: str = ""
     split: str = "test"
     prompt_swap: bool = False
     tasks_per_scene: int = 0
-    episodes: int | None = None
-    seeds: tuple[int, ...] | None = None
+    episodes: int = 20
+    seeds: tuple[int, ...] = (0, 1, 2)
 
+
+PLAIN = Preset(DEFAULT_SUITE, "prompt_demos", "evaluation")
+"""The evaluation without --preset: the default suite's unseen tasks on the grid of Preset's defaults (its
+x axis is the option swept, see robossm_ros/eval/cli.py)."""
 
 PRESETS: dict[str, Preset] = {
     "libero_object_ntest_sweep": Preset(
@@ -87,7 +93,7 @@ PRESETS: dict[str, Preset] = {
               "episodes start from init states no demo of the scene used"),
     "libero_long": Preset(
         "libero_long", "label", "Table I: LIBERO-Long with partial credit (0.5 per object placed)",
-        prompt_demos=(4,), partial_credit=True),
+        prompt_demos=(4,)),
 }
 
 

@@ -11,11 +11,11 @@ the bridge advances one step per action answering its latest observation, and ca
 evaluation too and reports whether every episode matched.
 
 ROS-free at import (rclpy is imported when a run starts), so the ``robossm`` CLI can register it:
-:data:`WAY` is the ``--over-ros`` way of ``robossm eval`` (its own options, :func:`run_from_args`).
+:data:`WAY` is the ``--over-ros`` way of ``robossm eval``: its options are the fields of
+:class:`OverRosConfig` and :class:`OverRosOutput`.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import signal
 import sys
@@ -26,10 +26,12 @@ from pathlib import Path
 from typing import Any
 
 
+from robossm_ros.config import FieldError, Range, check_fields, option
 from robossm_ros.data.bag_discovery import find_bags
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.bag_summary import summarize_bag
 from robossm_ros.eval.cli import Way
+from robossm_ros.eval.config import GAMMA_RANGE
 from robossm_ros.data.policy_io import ActionDigest
 from robossm_ros.eval.rollout import run_episode
 from robossm_ros.eval.runner import language_of
@@ -39,7 +41,8 @@ from robossm_ros.models.conditioning import prompt_state, task_language
 from robossm_ros.ros.launcher import Launcher
 from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv
-from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail
+from robossm_ros.sim.render_detail import render_detail_option
+from robossm_ros.sim.suites import DEFAULT_SUITE
 
 MODES = ("lockstep", "realtime")
 COMPARED = ("init_state", "success", "steps", "score")  # fields in-process and over-ROS must share
@@ -47,67 +50,61 @@ COMPARED = ("init_state", "success", "steps", "score")  # fields in-process and 
 
 @dataclass
 class OverRosConfig:
-    """One evaluation over ROS."""
+    """One evaluation over ROS; ``robossm eval --over-ros`` takes its fields as options."""
 
-    checkpoint: str
-    """Policy checkpoint (RoboSSM or ICRT; the node reads the model type from it)."""
-    prompt_bags: list[str]
-    """Bag files, directories of bags or globs; the prompt is the first ``prompt_demos`` bags found."""
-    suite: str = "libero_object"
-    """Task suite (suites.yaml) or LIBERO benchmark name."""
-    task: str = ""
-    """LIBERO task name; "" = the suite's first test task."""
-    prompt_demos: int = 0
-    """N: how many of the bags found form the prompt (sorted by path); 0 = all."""
-    episodes: int = 1
-    """K: episodes to run, from K consecutive LIBERO init states starting at ``init_state``."""
-    init_state: int = -1
-    """First LIBERO init state; -1 = the first from which no prompt bag was recorded, so the policy
-    is never tested on the very scene its prompt shows."""
-    max_steps: int = 0
-    """Episode limit; 0 = the suite's."""
-    image_size: int = 0
-    """Camera resolution of the bridge; 0 = the checkpoint's (``encoder.image_size``). Another value than
-    the checkpoint's is an error (every frame would be dropped as malformed)."""
-    mode: str = "lockstep"
-    """lockstep (deterministic, equals in-process) or realtime (20 Hz, a missing action holds still)."""
-    gamma: float = 1.0
-    """Test-time beta-scaling."""
-    device: str = "cpu"
-    """Torch device of the policy node."""
-    seed: int = 0
-    """Simulator reset seed (LiberoEnv)."""
-    render_detail: str = RENDER_DETAIL
-    """What the simulator's cameras draw: full or fast (robossm_ros.sim.render_detail; same physics)."""
-    install: str | None = None
-    """colcon install base of robossm_ros (default: $ROBOSSM_INSTALL, ./install, or AMENT_PREFIX_PATH)."""
-    startup_timeout_s: float = 300.0
-    """How long the nodes may take to load (checkpoint, bags, prefill, simulator)."""
-    episode_timeout_s: float = 0.0
-    """Wall-clock limit per episode; 0 = 3 s per step + 60 s."""
-    video_dir: str | None = None
-    """Write one GIF of the agentview camera per episode here."""
-    episodes_jsonl: str | None = None
-    """Append each episode's record here as one JSON line the moment it finishes, so a run killed in
-    episode k keeps episodes 1..k-1; default ``<log_dir>/episodes.jsonl``."""
-    log_dir: str | None = None
-    """Node logs (default: a temporary directory, printed)."""
+    checkpoint: str = option(help="policy checkpoint (RoboSSM or ICRT; the node reads the model type from it)")
+    prompt_bags: list[str] = option(metavar="PATH",
+                                    help="bag files, directories of bags or globs; the prompt is the first "
+                                         "--prompt-demos bags found")
+    suite: str = option(DEFAULT_SUITE, help="task suite (suites.yaml) or LIBERO benchmark name")
+    task: str = option("", help="LIBERO task name (default: the suite's first test task)")
+    prompt_demos: int = option(0, range=(0, None),
+                               help="N: how many of the bags found form the prompt (sorted by path); 0 = all")
+    episodes: int = option(1, range=(1, None), metavar="K",
+                           help="K: episodes to run, from K consecutive LIBERO init states from --init-state")
+    init_state: int = option(-1, range=(-1, None),
+                             help="first LIBERO init state; -1 = the first from which no prompt bag was recorded, "
+                                  "so the policy is never tested on the very scene its prompt shows")
+    max_steps: int = option(0, range=(0, None), help="episode limit; 0 = the suite's")
+    image_size: int = option(0, range=(0, None),
+                             help="camera resolution of the bridge; 0 = the checkpoint's (encoder.image_size); "
+                                  "another value than the checkpoint's is an error (every frame would be dropped "
+                                  "as malformed)")
+    mode: str = option("lockstep", choices=MODES,
+                       help="lockstep (deterministic, equals in-process) or realtime (20 Hz, a missing action "
+                            "holds still)")
+    gamma: float = option(1.0, range=GAMMA_RANGE, help="test-time beta-scaling")
+    device: str = option("cpu", help="torch device of the policy node")
+    seed: int = option(0, help="simulator reset seed (LiberoEnv)")
+    render_detail: str = render_detail_option("with every episode")
+    install: str | None = option(None, help="colcon install base of robossm_ros (default: $ROBOSSM_INSTALL, "
+                                            "./install, or AMENT_PREFIX_PATH)")
+    startup_timeout_s: float = option(300.0, range=Range(0, None, lo_open=True),
+                                      help="how long the nodes may take to load (checkpoint, bags, prefill, "
+                                           "simulator)")
+    episode_timeout_s: float = option(0.0, range=(0, None),
+                                      help="wall-clock limit per episode; 0 = 3 s per step + 60 s")
+    video_dir: str | None = option(None, help="write one GIF of the agentview camera per episode here")
+    episodes_jsonl: str | None = option(None, metavar="PATH",
+                                        help="append each episode's record here as one JSON line the moment it "
+                                             "finishes, so a run killed in episode k keeps episodes 1..k-1 "
+                                             "(default: OUT with suffix .episodes.jsonl when --out is given, else "
+                                             "LOG_DIR/episodes.jsonl)")
+    log_dir: str | None = option(None, help="directory for the node logs (default: a temporary one, printed)")
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        if self.prompt_demos < 0 or self.init_state < -1 or self.max_steps < 0:
-            raise ValueError(f"prompt_demos and max_steps must be >= 0 and init_state >= -1, got "
-                             f"{self.prompt_demos}, {self.max_steps}, {self.init_state}")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        check_fields(self)
         if not self.prompt_bags:
-            raise ValueError("prompt_bags must name at least one bag, directory or glob")
-        if self.image_size < 0:
-            raise ValueError(f"image_size must be > 0 (or 0: the checkpoint's), got {self.image_size}")
-        check_render_detail(self.render_detail)
+            raise FieldError("prompt_bags", self.prompt_bags, "at least one bag, directory or glob")
+
+
+@dataclass
+class OverRosOutput:
+    """What ``robossm eval --over-ros`` does with the results besides printing them."""
+
+    out: str | None = option(None, help="also write the results JSON to this file")
+    compare_in_process: bool = option(False, help="also run the in-process evaluation and fail unless every "
+                                                  "episode matches")
 
 
 def resolve_image_size(cfg: OverRosConfig) -> int:
@@ -278,60 +275,10 @@ def compare(ros: dict, local: dict) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------ CLI
-def add_arguments(p) -> list[argparse.Action]:
-    """The options only ``robossm eval --over-ros`` takes (those it shares, ``--checkpoint``, ``--suite``,
-    ``--prompt-demos``, ... are ``robossm eval``'s, see :data:`WAY`); returns them."""
-    return [
-        p.add_argument("--prompt-bags", nargs="+", metavar="PATH",
-                       help="bag files, directories of bags or globs (required)"),
-        p.add_argument("--task", default="", help="LIBERO task name (default: the suite's first test task)"),
-        p.add_argument("--init-state", type=int, default=-1,
-                       help="first LIBERO init state (default: the first no prompt bag came from)"),
-        p.add_argument("--image-size", type=int, default=0,
-                       help="camera resolution (default: the checkpoint's; another value is an error)"),
-        p.add_argument("--mode", choices=MODES, default="lockstep"),
-        p.add_argument("--install", default=None,
-                       help="colcon install base (default: $ROBOSSM_INSTALL or ./install)"),
-        p.add_argument("--video-dir", default=None, help="write a GIF of the agentview camera per episode here"),
-        p.add_argument("--log-dir", default=None, help="directory for the node logs"),
-        p.add_argument("--episodes-jsonl", default=None, metavar="PATH",
-                       help="append each finished episode here as one JSON line (default: OUT with suffix "
-                            ".episodes.jsonl when --out is given, else LOG_DIR/episodes.jsonl)"),
-        p.add_argument("--compare-in-process", action="store_true",
-                       help="also run the in-process evaluation and fail unless every episode matches"),
-    ]
-
-
-def _one(values: list, flag: str):
-    """The single value of a shared option that takes a list elsewhere (``--prompt-demos 1,2,4``)."""
-    if len(values) != 1:
-        raise ValueError(f"--over-ros takes one {flag} value, got {values}")
-    return values[0]
-
-
-def config_from_args(args: argparse.Namespace) -> OverRosConfig:
-    """Raises: ValueError: several --checkpoint, --prompt-demos or --gamma values, or a bad value."""
-    return OverRosConfig(
-        checkpoint=_one(args.checkpoint, "--checkpoint"), prompt_bags=list(args.prompt_bags),
-        prompt_demos=_one(args.prompt_demos, "--prompt-demos"), suite=args.suite, task=args.task,
-        episodes=args.episodes, init_state=args.init_state, max_steps=args.max_steps, image_size=args.image_size,
-        mode=args.mode, gamma=_one(args.gamma, "--gamma"), device=args.device, seed=args.seed,
-        render_detail=args.render_detail, install=args.install, video_dir=args.video_dir, log_dir=args.log_dir,
-        episodes_jsonl=args.episodes_jsonl or (
-            str(Path(args.out).with_suffix(".episodes.jsonl")) if args.out else None))
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    """Run from parsed arguments; prints the results JSON; returns an exit code."""
-    if not args.checkpoint or not args.prompt_bags:
-        print("robossm eval --over-ros: --checkpoint and --prompt-bags are required", file=sys.stderr)
-        return 2
-
-    try:
-        cfg = config_from_args(args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+def run_from_configs(cfg: OverRosConfig, output: OverRosOutput) -> int:
+    """Run ``robossm eval --over-ros``; prints the results JSON; returns an exit code."""
+    if cfg.episodes_jsonl is None and output.out:
+        cfg = replace(cfg, episodes_jsonl=str(Path(output.out).with_suffix(".episodes.jsonl")))
 
     def progress(msg):
         print(msg, file=sys.stderr, flush=True)
@@ -343,7 +290,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, on_sigterm)
     try:
         result = run_over_ros(cfg, progress)
-        if args.compare_in_process:
+        if output.compare_in_process:
             local = run_in_process(cfg, progress)
             result["in_process"] = local
             result["differences"] = compare(result, local)
@@ -359,20 +306,15 @@ def run_from_args(args: argparse.Namespace) -> int:
     wins = sum(bool(e["success"]) for e in result["episodes"])
     progress(f"{result['task']}: {wins}/{len(result['episodes'])} episodes succeeded over ROS "
              f"({cfg.mode}, prompt of {len(result['prompt'])} bags, mean score {result['mean_score']:.2f})")
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text + "\n")
-    if args.compare_in_process and result["differences"]:
+    if output.out:
+        Path(output.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(output.out).write_text(text + "\n")
+    if output.compare_in_process and result["differences"]:
         print("error: over-ROS outcomes differ from in-process:\n  " + "\n  ".join(result["differences"]),
               file=sys.stderr)
         return 1
     return 0
 
 
-WAY = Way(
-    "--over-ros", "the same episodes through sim_bridge_node + policy_node over DDS (the ROS-side harness)",
-    add_arguments, frozenset({"checkpoint", "suite", "prompt_demos", "gamma", "episodes", "max_steps", "device",
-                              "seed", "out", "render_detail"}),
-    run_from_args,
-    defaults={"suite": "libero_object", "prompt_demos": [0], "gamma": [1.0], "episodes": 1, "max_steps": 0,
-              "seed": 0})
+WAY = Way("--over-ros", "the same episodes through sim_bridge_node + policy_node over DDS (the ROS-side harness)",
+          (OverRosConfig, OverRosOutput), run_from_configs, errors="error")
