@@ -12,14 +12,15 @@ from robossm_ros.cli import main
 from robossm_ros.eval.config import EvalConfig, OfflineConfig
 from robossm_ros.ros.eval_over_ros import OverRosConfig, OverRosOutput
 from robossm_ros.sim.cli import DemosOutput
-from robossm_ros.sim.demos import GenerateConfig
+from robossm_ros.sim.demos import GenerateConfig, RatesConfig
 from robossm_ros.train.cli import TrainCommand
 from robossm_ros.train.config import TrainConfig
 
-CONFIGS = (TrainConfig, TrainCommand, GenerateConfig, DemosOutput, EvalConfig, OfflineConfig, OverRosConfig,
-           OverRosOutput)
+CONFIGS = (TrainConfig, TrainCommand, GenerateConfig, RatesConfig, DemosOutput, EvalConfig, OfflineConfig,
+           OverRosConfig, OverRosOutput)
 # the fields no instance can be made without
-REQUIRED = {GenerateConfig: {"suite": "libero_object"}, OverRosConfig: {"checkpoint": "c", "prompt_bags": ["b"]}}
+REQUIRED = {GenerateConfig: {"suite": "libero_object"}, RatesConfig: {"suite": "libero_object"},
+            OverRosConfig: {"checkpoint": "c", "prompt_bags": ["b"]}}
 
 
 def _help(capsys, argv: list[str]) -> str:
@@ -71,6 +72,8 @@ def test_every_range_is_checked(cls, opt):
     (["train", "--bags", "b", "--epochs", "0"], 2, "robossm train: --epochs 0: expected a value >= 1"),
     (["demos", "generate", "--suite", "libero_object", "--per-task", "0"], 2,
      "robossm demos generate: --per-task 0: expected a value >= 1"),
+    (["demos", "rates", "--suite", "libero_object", "--init-states", "51"], 2,
+     "robossm demos rates: --init-states 51: expected a value in [1, 50]"),
     (["eval", "--workers", "0"], 1, "robossm eval: --workers 0: expected a value >= 1"),
     (["eval", "--gamma", "0.5,1.5"], 1, "robossm eval: --gamma 0.5,1.5: expected a value in (0, 1]"),
     (["eval", "--offline", "--queries", "0"], 1, "robossm eval --offline: --queries 0: expected a value >= 1"),
