@@ -15,7 +15,8 @@ field, named like it (``prompt_demos`` -> ``--prompt-demos``), parsed as the fie
 in the field's default. A bool is a ``--x / --no-x`` pair; a list takes several values (``nargs="+"``),
 one comma-separated value (``sep=","``: ``--prompt-demos 1,2,4``) or a repeated option (``repeat=True``).
 An option the user does not give is absent from the parsed Namespace, so the dataclass default is the
-only default. A value outside its field's range or choices fails with one line naming the option.
+only default. A value outside its field's range fails with one line naming the option (:func:`build`);
+argparse refuses one outside its choices (usage and error, exit 2), and shows the choices in ``--help``.
 """
 from __future__ import annotations
 
@@ -166,7 +167,7 @@ class Option:
             return kw | {"action": argparse.BooleanOptionalAction}
         if meta["metavar"]:
             kw["metavar"] = meta["metavar"]
-        if meta["choices"] is not None:
+        if meta["choices"] is not None and not (self.many and meta["sep"]):  # a split list: check_fields checks
             kw["choices"] = meta["choices"]
         if self.many and meta["sep"]:
             kw["type"] = functools.partial(_split, self.kind, meta["sep"])
