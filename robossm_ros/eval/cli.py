@@ -92,7 +92,8 @@ def register(parser: argparse.ArgumentParser, extra_ways: Sequence[Way] = ()) ->
     group = parser.add_argument_group("options of several ways (each option says whose)")
     for name in shared:
         o = next((o for _, o in uses[name] if o.many), uses[name][0][1])  # a list where any way takes one
-        group.add_argument(o.flag, **o.argparse_kwargs(required=False) | {"help": _help(uses[name]).replace("%", "%%")})
+        kwargs = o.argparse_kwargs(required=False) | {"help": _help(uses[name]).replace("%", "%%")}
+        group.add_argument(o.flag, **kwargs)
     for w in ways:
         group = parser.add_argument_group(f"{w.flag}: {w.title}" if w.flag else w.title)
         for o in w.options():
@@ -123,7 +124,8 @@ def _run(ways, picked_by, uses, order, args: argparse.Namespace) -> int:
         return 2
     required = [o for o in mine.values() if o.required]
     if any(o.name not in given for o in required):
-        print(f"{way.name}: {' and '.join(o.flag for o in required)} are required", file=sys.stderr)
+        are = "are" if len(required) > 1 else "is"
+        print(f"{way.name}: {' and '.join(o.flag for o in required)} {are} required", file=sys.stderr)
         return 2
     try:
         values = {n: _one(way, mine[n], v) for n, v in given.items()}
