@@ -10,6 +10,7 @@ from robossm_ros.models.registry import MODEL_NAMES, MTL_MODEL_TYPES
 
 ENCODER_MODES = ("end_to_end", "frozen")
 STAGES = ("policy", "encoder")
+OBJECT_TARGETS = ("named", "set")
 EARLIER_MODEL_NAMES = {"mtl_ssm": "mtl-ssm", "mtl_tf": "mtl-tf"}
 """``model`` values of earlier versions (scripts, saved run configs), still accepted: earlier name -> name."""
 
@@ -71,6 +72,12 @@ class TrainConfig:
     aux_objects: float = option(0.0, range=(0, None),
                                 help="weight of the training-only loss regressing every object's position from "
                                      "each frame's embedding (bags with /object_poses; never a policy input); 0 = off")
+    object_targets: str = option(
+        "named", choices=OBJECT_TARGETS,
+        help="what the object-position losses (--stage encoder, --aux-objects) ask for: named = each object's "
+             "position in its own output (the features then say which object is where); set = the positions "
+             "of the objects a frame holds as an unordered set, matched to the outputs by least cost (the "
+             "features say where objects are, not which)")
     feature_copies: int = option(4, range=(0, None), help="augmented feature copies per demo of a frozen-encoder run")
 
     def __post_init__(self):

@@ -5,8 +5,8 @@ A policy grasps what its camera features can place. This stage trains the observ
 object's world position (``/object_poses`` in the demo bags, via the cache's ``object_pos``) from one
 frame: the two camera images and the proprio of that step. Frames are independent samples, so batches
 are large and a step is cheap; no backbone, no action head and no prompt take part. The regression head
-is :class:`~robossm_ros.train.auxiliary.ObjectPositionHead` (the same loss as the sequence stage's
-auxiliary term), kept beside the checkpoint for resuming only.
+is the sequence stage's auxiliary one (robossm_ros/train/auxiliary.py; ``object_targets``: each named
+object's position, or the positions as an unordered set), kept beside the checkpoint for resuming only.
 
 The checkpoint is a whole policy of the run's model and size (its backbone and action head untrained)
 whose encoder the policy stage takes: ``--encoder frozen --encoder-from RUN/last`` for the camera CNNs,
@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from robossm_ros.data.episode import CAMERAS
 from robossm_ros.models.checkpoint import load_policy, save_policy
-from robossm_ros.train.auxiliary import AUX_FILE, SCALE_M, ObjectPositionHead, object_centers
+from robossm_ros.train.auxiliary import AUX_FILE, SCALE_M, ObjectSetHead, match_sets, object_head
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment
@@ -112,8 +112,8 @@ class EncoderPretrainer:
             p.requires_grad_(True)
         if cfg.encoder == "frozen":
             freeze_cameras(self.policy, cfg.encoder_from)
-        self.head = ObjectPositionHead(self.policy.config.d_model, self.cache.objects,
-                                       object_centers(self.cache, self.train_eps), 1.0).to(self.device)
+        self.head = object_head(cfg.object_targets, self.policy.config.d_model, self.cache, self.train_eps,
+                                1.0).to(self.device)
         self.train_set = FrameSet(self.cache, self.train_eps, Augment() if cfg.augment else None)
         self.val_set = FrameSet(self.cache, self.val_eps)
         if not len(self.train_set):
@@ -153,9 +153,14 @@ class EncoderPretrainer:
         count = 0
         for j in range(0, len(self.val_set), VAL_CHUNK):
             h, batch = self._embed(self.val_set.batch(np.arange(j, min(j + VAL_CHUNK, len(self.val_set)))))
-            pred = self.head.proj(h.float()).view(*h.shape[:2], len(self.head.objects), 3) * SCALE_M + self.head.centers
             target = batch["object_pos"]
             valid = torch.isfinite(target).all(-1)
+            if isinstance(self.head, ObjectSetHead):  # each object against its matched point
+                points = self.head.points(h)[:, 0]  # (N, slots, 3)
+                slot = match_sets(points.numpy(), torch.nan_to_num(target[:, 0]).numpy(), valid[:, 0].numpy())
+                pred = torch.gather(points, 1, torch.from_numpy(slot).clamp(min=0)[..., None].expand(-1, -1, 3))[:, None]
+            else:
+                pred = self.head.proj(h.float()).view(*h.shape[:2], len(self.head.objects), 3) * SCALE_M + self.head.centers
             err = (pred - torch.nan_to_num(target))[valid]  # (n, 3) m
             abs_sum += float(err.abs().sum())
             dist_sum += float(err.norm(dim=-1).sum())

@@ -28,7 +28,7 @@ from robossm_ros.data.bag_read import bag_render_detail
 from robossm_ros.models.checkpoint import PRETRAINED_PREFIX, load_policy, save_policy
 from robossm_ros.models.language import embed_tasks
 from robossm_ros.models.normalization import normalization_from_arrays
-from robossm_ros.train.auxiliary import AUX_FILE, ObjectPositionHead, object_centers
+from robossm_ros.train.auxiliary import AUX_FILE, object_head
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment, ICILDataset, collate
@@ -179,8 +179,8 @@ class Trainer:
             if self.cache.object_pos is None:
                 raise ValueError(f"aux_objects={cfg.aux_objects}: no bag under {cfg.bags} records object poses "
                                  "(/object_poses); regenerate the demos with robossm demos generate")
-            self.aux = ObjectPositionHead(self.policy.config.d_model, self.cache.objects,
-                                          object_centers(self.cache, self.train_eps), cfg.aux_objects).to(self.device)
+            self.aux = object_head(cfg.object_targets, self.policy.config.d_model, self.cache, self.train_eps,
+                                   cfg.aux_objects).to(self.device)
         self.train_set = ICILDataset(self.cache, self.train_eps, cfg.prompt_demos, augment=aug,
                                      language=language, seed=cfg.seed, features=self.features,
                                      objects=self.aux is not None)

@@ -92,3 +92,32 @@ def test_the_frozen_probe_keeps_the_source_cameras(pose_bags, tmp_path):
 def test_bags_without_poses_are_refused_by_name(demo_bags, tmp_path):
     with pytest.raises(ValueError, match="records object poses"):
         EncoderPretrainer(_cfg(demo_bags, tmp_path / "r"), quiet=True)
+
+
+def test_the_set_loss_is_blind_to_which_object_is_which():
+    from robossm_ros.train.auxiliary import ObjectSetHead, match_sets
+    pts = np.array([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]])
+    objs = np.array([[[0.9, 0, 0], [np.nan] * 3, [0.1, 0, 0]]])  # object 1 absent
+    valid = np.isfinite(objs).all(-1)
+    np.testing.assert_array_equal(match_sets(pts, np.nan_to_num(objs), valid), [[1, -1, 0]])
+    head = ObjectSetHead(4, slots=3, center=np.zeros(3), weight=1.0)
+    h = torch.randn(2, 3, 4)
+    target = torch.randn(2, 3, 5, 3) * 0.1
+    target[0, :, 2] = float("nan")
+    batch = {"object_pos": target, "mask": torch.ones(2, 3, dtype=torch.bool)}
+    loss, m = head(h, batch)
+    shuffled = {"object_pos": target[:, :, [3, 0, 4, 2, 1]], "mask": batch["mask"]}
+    loss2, _ = head(h, shuffled)
+    assert torch.allclose(loss, loss2) and m["aux_l1_cm"] > 0  # the same set in another order: the same loss
+    loss.backward()
+    assert head.proj.weight.grad.abs().sum() > 0
+
+
+def test_the_encoder_stage_fits_the_identity_free_set(pose_bags, tmp_path):
+    cfg = _cfg(pose_bags, tmp_path / "r", epochs=12, augment=False, object_targets="set")
+    metrics = EncoderPretrainer(cfg, quiet=True).run()
+    rows = list(csv.DictReader(open(tmp_path / "r" / "log.csv")))
+    assert float(rows[-1]["train_obj_l1_cm"]) < 0.7 * float(rows[0]["train_obj_l1_cm"])
+    assert metrics["val_obj_dist_cm"] >= metrics["val_obj_l1_cm"] > 0
+    with pytest.raises(ValueError, match="object_targets"):
+        TrainConfig(object_targets="sorted")
