@@ -40,3 +40,26 @@ robossm train --stage encoder $common --out $D/runs/dart_probe --epochs 3 --batc
 robossm eval --offline --suite libero_object_ambiguous --checkpoint robossm_dart=$D/runs/dart_robossm/last \
   --bags $D/prompts/libero_object_ambiguous --prompt-demos 1,2,4 --queries 4 --threads 1 \
   --out results/libero_object_ambiguous_offline/dart
+
+# ---- stage 3 (2026-12-22, second session) ------------------------------------------------------------------
+# The set topped up to 20 demos for each of the 39 tasks (780 bags): the first generate call above, resumed.
+# RoboSSM warm-started from dart_robossm on all 780 bags, the same encoder, 20 epochs = 3,720 steps (~45 min,
+# 2 threads; robossm780_log.csv, robossm780_config.json):
+NUMBA_NUM_THREADS=2 robossm train $common --model robossm --prompt-demos 2 --encoder frozen \
+  --encoder-from $D/runs/dart_enc/last --init-from $D/runs/dart_robossm/last --lr 3e-4 --epochs 20 --threads 2 \
+  --out $D/runs/dart780_robossm
+robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm_dart780=$D/runs/dart780_robossm/last \
+  --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 10 --seeds 0 --workers 2 --threads 1 \
+  --out results/libero_object_ambiguous_ntest_sweep
+robossm eval --offline --suite libero_object_ambiguous --checkpoint robossm_dart780=$D/runs/dart780_robossm/last \
+  --bags $D/prompts/libero_object_ambiguous --prompt-demos 1,2,4 --queries 4 --threads 1 \
+  --out results/libero_object_ambiguous_offline/dart780
+# The identity-free encoder: the objects' positions as an unordered set, matched one to one (--object-targets set;
+# 3 epochs = 1,389 steps, ~8 min, 2 threads; encoder780_set_log.csv; fp16 weights in checkpoints/dart780_enc_set):
+robossm train --stage encoder --object-targets set $common --out $D/runs/dart780_enc_set --epochs 3 \
+  --batch-size 256 --lr 1e-3 --threads 2
+# RoboSSM from a fresh initialisation on those cameras (in progress at the stop; the command resumes it;
+# --encoder-from results/libero_object_dart_training/checkpoints/dart780_enc_set if $D/runs was lost):
+NUMBA_NUM_THREADS=2 robossm train $common --model robossm --prompt-demos 2 --encoder frozen \
+  --encoder-from $D/runs/dart780_enc_set/last --lr 3e-4 --epochs 20 --threads 2 --out $D/runs/dart780_set_robossm
+# then its screen (label robossm_dart780_set), as for robossm_dart780 above.
