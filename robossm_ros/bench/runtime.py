@@ -22,7 +22,9 @@ from tqdm import tqdm
 from robossm_ros.data.contract import load_contract
 from robossm_ros.data.episode import Episode
 from robossm_ros.models.icrt import ICRTConfig, ICRTPolicy
-from robossm_ros.models.policy import PREFILL_ENCODE_CHUNK, SequencePolicy
+from robossm_ros.models.policy import SequencePolicy
+from robossm_ros.models.policy_encoding import PREFILL_ENCODE_CHUNK
+from robossm_ros.models.policy_inputs import episode_tensors
 from robossm_ros.models.robossm import RoboSSMConfig, RoboSSMPolicy
 
 MODELS = {"robossm": (RoboSSMPolicy, RoboSSMConfig), "icrt": (ICRTPolicy, ICRTConfig)}
@@ -101,11 +103,12 @@ def _count_gflop(fn) -> float:
 
 def _prefill_parts(policy: SequencePolicy, prompt: list[Episode]):
     """Closures timing the prefill's two parts separately: the CNN over all frames, the backbone over them."""
-    tensors = [policy._episode_tensors(e, "prompt") for e in prompt]
+    device = policy.head[0].weight.device
+    tensors = [episode_tensors(e, policy.config.encoder.image_size, device, "prompt") for e in prompt]
 
     @torch.no_grad()
     def embed():
-        return torch.cat([policy._embed(*t, None, chunk=PREFILL_ENCODE_CHUNK) for t in tensors], 1)
+        return torch.cat([policy.embed_frames(*t, None, chunk=PREFILL_ENCODE_CHUNK) for t in tensors], 1)
     return embed
 
 

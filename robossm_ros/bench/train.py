@@ -30,10 +30,10 @@ import torch
 
 from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.cli import synthetic_episode
-from robossm_ros.data.episode import CAMERAS
 from robossm_ros.models.checkpoint import save_policy
-from robossm_ros.models.encoders import FEATURE_SUFFIX
 from robossm_ros.models.longhorn import fused_available, longhorn_core
+from robossm_ros.models.policy_encoding import embed_batch
+from robossm_ros.models.policy_loss import action_loss
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import collate
 from robossm_ros.train.trainer import Trainer, trainable_parameters
@@ -90,18 +90,10 @@ def _parts(trainer: Trainer, ks: list[int], reps: int) -> dict:
     policy, ds = trainer.policy, trainer.train_set
     batch = collate([ds[int(k)] for k in ks])
     out = {"data_s": _median_time(lambda: collate([ds[int(k)] for k in ks]), reps)}
-    frozen = f"{CAMERAS[0]}{FEATURE_SUFFIX}" in batch
-
-    def embed():
-        if frozen:
-            return policy.embed_features({c: batch[f"{c}{FEATURE_SUFFIX}"] for c in CAMERAS}, batch["proprio"],
-                                         batch.get("language"))
-        return policy._embed(batch["agentview"], batch["wrist"], batch["proprio"], batch.get("language"))
-
     timed: dict = {}
 
     def enc_fwd_bwd():
-        h = embed()
+        h = embed_batch(policy.encoder, policy.normalizer, batch)
         h.backward(torch.ones_like(h))
         timed["h"] = h.detach()
 
@@ -120,10 +112,8 @@ def _parts(trainer: Trainer, ks: list[int], reps: int) -> dict:
     fd = feats.requires_grad_()
 
     def head():
-        pred = policy.head(fd)
         target = policy.normalizer.actions(batch["actions"])
-        m = batch["mask"].unsqueeze(-1).to(pred.dtype)
-        ((pred - target).abs() * m).sum().div(m.sum() * 7).backward()
+        action_loss(policy.head(fd), target, batch["mask"], policy.config.loss)[0].backward()
 
     out["head_loss_s"] = _median_time(head, reps)
 

@@ -9,7 +9,8 @@ from robossm_ros.models.checkpoint import (CheckpointError, checkpoint_digest, c
                                            read_checkpoint_info, save_policy)
 from robossm_ros.models.icrt import ICRTConfig, ICRTPolicy
 from robossm_ros.models.normalization import compute_normalization
-from robossm_ros.models.policy import VARIANTS, PolicyConfig, PolicyState, SequencePolicy, dilate
+from robossm_ros.models.policy import PolicyState, SequencePolicy, dilate
+from robossm_ros.models.policy_config import VARIANTS, PolicyConfig
 from robossm_ros.models.registry import MODEL_NAMES, MTL_MODEL_TYPES, POLICY_CLASSES, build_policy
 from robossm_ros.models.robossm import RoboSSMConfig, RoboSSMPolicy
 

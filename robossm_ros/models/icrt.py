@@ -15,7 +15,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from robossm_ros.models.longhorn import LonghornMixer
-from robossm_ros.models.policy import PolicyConfig, SequencePolicy
+from robossm_ros.models.policy import SequencePolicy
+from robossm_ros.models.policy_config import PolicyConfig
 
 _TINY_ENCODER = dict(image_size=32, cnn_width=4, camera_feat=16, proprio_feat=8, language_feat=8)
 CACHE_RESERVE = 1024

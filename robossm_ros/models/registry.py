@@ -2,7 +2,7 @@
 
 A policy is two choices. Its architecture, the ``model_type`` a checkpoint records: "robossm" (Longhorn
 backbone) or "icrt" (Transformer). And its conditioning, a variant in
-:data:`~robossm_ros.models.policy.VARIANTS`: "icil" (prompt demonstrations), "icil-lang" (prompts and the
+:data:`~robossm_ros.models.policy_config.VARIANTS`: "icil" (prompt demonstrations), "icil-lang" (prompts and the
 task's language embedding) or "mtl" (language only, no prompts). The multi-task baselines of the paper have
 names of their own, each policy class's ``mtl_name``: "mtl-ssm" is a robossm policy with the "mtl" variant,
 "mtl-tf" an icrt one.
@@ -10,7 +10,8 @@ names of their own, each policy class's ``mtl_name``: "mtl-ssm" is a robossm pol
 from __future__ import annotations
 
 from robossm_ros.models.icrt import ICRTPolicy
-from robossm_ros.models.policy import PolicyConfig, SequencePolicy
+from robossm_ros.models.policy import SequencePolicy
+from robossm_ros.models.policy_config import PolicyConfig
 from robossm_ros.models.robossm import RoboSSMPolicy
 
 POLICY_CLASSES: dict[str, type[SequencePolicy]] = {cls.model_type: cls for cls in (RoboSSMPolicy, ICRTPolicy)}

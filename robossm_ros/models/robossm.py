@@ -8,7 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from robossm_ros.models.longhorn import LonghornStack
-from robossm_ros.models.policy import PolicyConfig, SequencePolicy
+from robossm_ros.models.policy import SequencePolicy
+from robossm_ros.models.policy_config import PolicyConfig
 
 _TINY_ENCODER = dict(image_size=32, cnn_width=4, camera_feat=16, proprio_feat=8, language_feat=8)
 

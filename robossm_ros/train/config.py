@@ -126,7 +126,7 @@ class TrainConfig:
 
     @property
     def variant(self) -> str:
-        """The conditioning of ``model``: a key of robossm_ros.models.policy.VARIANTS."""
+        """The conditioning of ``model``: a key of robossm_ros.models.policy_config.VARIANTS."""
         if self.model in MTL_MODEL_TYPES:
             return "mtl"
         return "icil-lang" if self.language else "icil"
