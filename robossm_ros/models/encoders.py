@@ -17,6 +17,8 @@ LANGUAGE_DIM = 384  # all-MiniLM-L6-v2 sentence embeddings
 CHANNELS_LAST_MIN_BATCH = 64  # frames from which a no-grad CNN call runs channels-last (see CameraCNN.forward)
 MAX_KEYPOINTS = 256
 FEATURE_SUFFIX = "_feat"  # batch key of a camera's precomputed CNN features: "agentview_feat", "wrist_feat"
+TINY_ENCODER = dict(image_size=32, cnn_width=4, camera_feat=16, proprio_feat=8, language_feat=8)
+"""The encoder sizes of every architecture's "tiny" preset (tests only): 32 px images, a few channels."""
 
 
 @dataclass

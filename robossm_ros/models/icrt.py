@@ -14,11 +14,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from robossm_ros.models.encoders import TINY_ENCODER
 from robossm_ros.models.longhorn import LonghornMixer
 from robossm_ros.models.policy import SequencePolicy
 from robossm_ros.models.policy_config import PolicyConfig
 
-_TINY_ENCODER = dict(image_size=32, cnn_width=4, camera_feat=16, proprio_feat=8, language_feat=8)
+_TINY_ENCODER = TINY_ENCODER  # the name the nodes' tests import it by
 CACHE_RESERVE = 1024
 """Extra KV slots allocated beyond the prompt, so an episode of up to this many control steps never
 reallocates (growth doubles the capacity: amortised O(1) per step after that)."""
@@ -47,7 +48,7 @@ class ICRTConfig(PolicyConfig):
     PRESETS = {
         "paper": dict(d_model=512, n_layer=4, n_head=8),
         "cpu": dict(d_model=256, n_layer=4, n_head=4),
-        "tiny": dict(d_model=32, n_layer=2, n_head=2, ffn_hidden=64, encoder=_TINY_ENCODER),
+        "tiny": dict(d_model=32, n_layer=2, n_head=2, ffn_hidden=64, encoder=TINY_ENCODER),
     }
 
     def __post_init__(self):

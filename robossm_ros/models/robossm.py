@@ -7,11 +7,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from robossm_ros.models.encoders import TINY_ENCODER
 from robossm_ros.models.longhorn import LonghornStack
 from robossm_ros.models.policy import SequencePolicy
 from robossm_ros.models.policy_config import PolicyConfig
-
-_TINY_ENCODER = dict(image_size=32, cnn_width=4, camera_feat=16, proprio_feat=8, language_feat=8)
 
 
 @dataclass
@@ -34,7 +33,7 @@ class RoboSSMConfig(PolicyConfig):
         # batch 4 x 750 steps, because the image encoder dominates.
         "cpu": dict(d_model=256, n_layer=4, d_state=16),
         # Tests only.
-        "tiny": dict(d_model=32, n_layer=2, d_state=4, encoder=_TINY_ENCODER),
+        "tiny": dict(d_model=32, n_layer=2, d_state=4, encoder=TINY_ENCODER),
     }
 
     def __post_init__(self):

@@ -11,7 +11,7 @@ from robossm_ros.models import (CheckpointError, ICRTConfig, ICRTPolicy, RoboSSM
                                 checkpoint_digest, checkpoint_image_size, load_policy, read_checkpoint_info,
                                 save_policy)
 from robossm_ros.models.checkpoint import CONFIG_FILE, FORMAT_VERSION, WEIGHTS_FILE
-from robossm_ros.models.icrt import _TINY_ENCODER
+from robossm_ros.models.encoders import TINY_ENCODER
 
 
 def episode(T, seed=0, size=32):
@@ -213,7 +213,7 @@ def test_unknown_pretrained_name_lists_the_shipped_ones():
 
 
 def test_the_image_size_a_checkpoint_takes_is_read_from_its_config(tmp_path):
-    cfg = ICRTConfig.from_name("tiny", encoder={**_TINY_ENCODER, "image_size": 48})
+    cfg = ICRTConfig.from_name("tiny", encoder={**TINY_ENCODER, "image_size": 48})
     save_policy(ICRTPolicy(cfg), tmp_path / "ckpt48")
     assert checkpoint_image_size(tmp_path / "ckpt48") == 48
     assert checkpoint_image_size("pretrained:robossm_libero_object") == 64
