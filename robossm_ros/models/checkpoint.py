@@ -42,8 +42,8 @@ CONFIG_SIZE_MAX = {
 }
 """Largest value a checkpoint's config may give each size (``encoder.image_size``: ``IMAGE_SIZE_RANGE``): 8x or
 more the paper preset's (d_model 512, n_layer 4, d_state 16, cnn_width 16), so no trained model comes near
-them, while a config.json from elsewhere cannot ask for a model no machine holds (d_model 1000000 failed
-allocating terabytes). Within them, the weights' shapes are compared with the file before any is allocated."""
+them, while a config.json from elsewhere cannot ask for a model no machine holds (d_model 1000000 asks
+for terabytes). Within them, the weights' shapes are compared with the file before any is allocated."""
 
 
 class CheckpointError(ValueError):
@@ -177,7 +177,7 @@ def checkpoint_image_size(path) -> int:
 
 def _check_config_values(d: Mapping, config_cls, cfg_path: Path, prefix: str = "") -> None:
     """Each value of ``d`` (a config as config.json holds it) of the type its field's default has, and each
-    size within CONFIG_SIZE_MAX: a float, string or huge size used to fail deep inside the model's
+    size within CONFIG_SIZE_MAX: unchecked, a float, string or huge size fails deep inside the model's
     construction (TypeError, RuntimeError), naming neither the file nor the key. Missing and unknown keys
     are left to ``from_dict``, which names them."""
     for f in dataclasses.fields(config_cls):

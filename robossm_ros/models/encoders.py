@@ -46,7 +46,7 @@ class EncoderConfig:
     grasp needs."""
 
     OPTIONAL = {"keypoints": 0}
-    """Fields added after the first checkpoint format, with the value a checkpoint without them means."""
+    """Fields a checkpoint's config may lack, each with the value a missing one means."""
 
     def __post_init__(self):
         check_image_size(self.image_size, "EncoderConfig.image_size")

@@ -43,7 +43,8 @@ from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused  # noqa: 
 SCANS = ("fused", "blockwise", "chunked")
 
 # A chunk whose most negative cumulative log-decay is below this is redone in float64: in float32
-# exp(-L) overflows float32 past ~88 (one dominant key coordinate gets there within a chunk); 80 leaves headroom for the input term's magnitude.
+# exp(-L) overflows float32 past ~88 (one dominant key coordinate gets there within a chunk); 80 leaves
+# headroom for the input term's magnitude.
 _LOG_DECAY_FLOOR_F32 = -80.0
 # Beyond this even float64 overflows; such chunks are run step by step instead.
 _LOG_DECAY_FLOOR_F64 = -650.0
@@ -212,7 +213,7 @@ def _run_blocks(fn, s0: torch.Tensor, seqs: tuple, consts: tuple, opts: ScanOpti
     ``compiled`` (the compiled ``fn``) with ``opts.compile``.
 
     With gradients, each block is checkpointed: the backward keeps the block's input state only and
-    recomputes the ``block`` states inside it (a per-step tape reached 17.9 GB at T=4096, batch 4, d 1024).
+    recomputes the ``block`` states inside it (a per-step tape takes 17.9 GB at T=4096, batch 4, d 1024).
     """
     T, L = seqs[0].shape[1], opts.block
     use_compiled = opts.compile and compiled is not None and not compiled.failed

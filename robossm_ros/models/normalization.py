@@ -15,7 +15,7 @@ STD_FLOOR = 1e-2
 uses) maps to 0 instead of blowing up."""
 MIN_STD = 1e-6
 """Smallest std :meth:`Normalizer.set` accepts (statistics from a checkpoint file may hold anything). Below it
-dividing by the std overflows: a std of 1e-40 (a float32 denormal) made every action error NaN. Statistics
+dividing by the std overflows: a std of 1e-40 (a float32 denormal) makes every action error NaN. Statistics
 computed here are floored at STD_FLOOR; the shipped checkpoints' smallest std is 0.009."""
 
 
