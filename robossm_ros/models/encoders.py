@@ -17,6 +17,8 @@ LANGUAGE_DIM = 384  # all-MiniLM-L6-v2 sentence embeddings
 CHANNELS_LAST_MIN_BATCH = 64  # frames from which a no-grad CNN call runs channels-last (see CameraCNN.forward)
 MAX_KEYPOINTS = 256
 FEATURE_SUFFIX = "_feat"  # batch key of a camera's precomputed CNN features: "agentview_feat", "wrist_feat"
+TINY_ENCODER = dict(image_size=32, cnn_width=4, camera_feat=16, proprio_feat=8, language_feat=8)
+"""The encoder sizes of every architecture's "tiny" preset (tests only): 32 px images, a few channels."""
 
 
 @dataclass
@@ -44,7 +46,7 @@ class EncoderConfig:
     grasp needs."""
 
     OPTIONAL = {"keypoints": 0}
-    """Fields added after the first checkpoint format, with the value a checkpoint without them means."""
+    """Fields a checkpoint's config may lack, each with the value a missing one means."""
 
     def __post_init__(self):
         check_image_size(self.image_size, "EncoderConfig.image_size")
