@@ -22,6 +22,7 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 from robossm_ros.sim.render_detail import RENDER_DETAIL
+from robossm_ros.sim.suites import DEFAULT_SUITE
 
 
 def _beside(name: str):
@@ -39,7 +40,7 @@ policy_launch = _beside("policy_node.launch.py")
 def generate_launch_description():
     arg = LaunchConfiguration
     args = policy_launch.policy_node_arguments(prompt_bags="['bags']", mode="lockstep", activate="true") + [
-        DeclareLaunchArgument("suite", default_value="libero_object"),
+        DeclareLaunchArgument("suite", default_value=DEFAULT_SUITE),
         DeclareLaunchArgument("task", default_value="", description="LIBERO task ('' = the suite's first test task)"),
         DeclareLaunchArgument("init_state", default_value="0"),
         DeclareLaunchArgument("image_size", default_value="0",

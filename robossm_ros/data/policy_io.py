@@ -10,6 +10,10 @@ import hashlib
 
 import numpy as np
 
+MODES = ("lockstep", "realtime")
+"""How observations and actions are timed: ``lockstep`` (the simulator waits for the action answering each
+observation; deterministic) or ``realtime`` (both sides run on their own clocks at the control rate)."""
+
 
 def policy_obs(obs: dict) -> dict:
     """Simulator observation -> the policy's input dict (no privileged state)."""

@@ -41,7 +41,7 @@ from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv
 from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail
 
-MODES = ("lockstep", "realtime")
+from robossm_ros.data.policy_io import MODES
 COMPARED = ("init_state", "success", "steps", "score")  # fields in-process and over-ROS must share
 
 

@@ -18,6 +18,7 @@ from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
 
 SUITES_FILE = Path(__file__).with_name("suites.yaml")
 SPLITS = ("train", "test", "all")
+DEFAULT_SUITE = "libero_object"
 
 # Episode limits used by the LIBERO community per benchmark (for suites given by benchmark name).
 LIBERO_MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300,
