@@ -11,7 +11,7 @@ CORE_MODULES = [
     "robossm_ros.models.policy", "robossm_ros.models.checkpoint", "robossm_ros.data.bag_format",
     "robossm_ros.data.bag_integrity", "robossm_ros.data.bag_write", "robossm_ros.data.bag_messages",
     "robossm_ros.data.bag_read", "robossm_ros.data.bag_discovery", "robossm_ros.data.bag_summary",
-    "robossm_ros.sim.libero_env", "robossm_ros.sim.suites",
+    "robossm_ros.sim.libero_env", "robossm_ros.sim.suites", "robossm_ros.sim.episode_runner",
 ]
 
 

@@ -1,18 +1,17 @@
 """In-process rollouts: a prefilled policy against the LIBERO simulator, one episode at a time.
 
 The policy sees only the canonical observation (two upright RGB cameras + 9-D proprio); privileged
-simulator state never reaches it. ``run_episode`` is the single definition of an evaluation
-episode: the ROS evaluation (sim_bridge_node + policy_node in lockstep) must reproduce it exactly.
+simulator state never reaches it. ``run_episode`` asks the policy for each action and applies it through
+:class:`robossm_ros.sim.episode_runner.EpisodeRunner`, the episode the sim bridge steps too, so the ROS
+evaluation (sim_bridge_node + policy_node in lockstep) reproduces it exactly.
 """
 from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from robossm_ros.data.policy_io import clip_action, policy_obs
 from robossm_ros.eval.grasp import GraspRecorder
-from robossm_ros.sim.suites import episode_score
+from robossm_ros.sim.episode_runner import EpisodeRunner
 
 
 def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float = 1.0,
@@ -38,27 +37,24 @@ def run_episode(env, policy, prompt_state, init_state_index: int, gamma: float =
     """
     t0 = time.perf_counter()
     state = prompt_state.clone()
-    obs = env.reset(init_state_index)
+    runner = EpisodeRunner(env, partial_credit=partial_credit)
+    obs = runner.start(init_state_index)
     grasp = GraspRecorder(env)
-    success, steps = False, 0
     if frames is not None:
         frames.append(obs["agentview"])
-    for steps in range(1, env.max_steps + 1):
+    while runner.active:
         inp = policy_obs(obs)
         if trace is not None:
             trace.append(inp)
         action, state = policy.step(inp, state, gamma=gamma)
-        action = clip_action(action)
-        grasp.observe(steps, obs, action)
-        obs, done, success = env.step(action)
+        action = clip_action(action)  # as the runner applies it: what the grasp record must see
+        grasp.observe(runner.steps + 1, obs, action)
+        obs, _ = runner.step(action)
         if frames is not None:
             frames.append(obs["agentview"])
-        if done:
-            break
-    progress = env.goal_progress() if partial_credit else []  # privileged state: read only to score
-    out = {"init_state": int(init_state_index), "success": bool(success), "steps": int(steps),
-           "score": episode_score(progress, partial_credit, success=success),
-           "wall_s": round(time.perf_counter() - t0, 2)}
+    record = runner.outcome()
+    out = {key: record[key] for key in ("init_state", "success", "steps", "score")}
+    out["wall_s"] = round(time.perf_counter() - t0, 2)
     if (g := grasp.result()) is not None:
         out["grasp"] = g
     return out

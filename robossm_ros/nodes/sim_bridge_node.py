@@ -63,10 +63,10 @@ from robossm_ros.data.episode import IMAGE_SIZE, IMAGE_SIZE_RANGE, check_image_s
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.convert import ConversionError
 from robossm_ros.nodes.params import value_type_name
-from robossm_ros.nodes.rollout import EpisodeRunner
 from robossm_ros.nodes.spin import spin_node, warn_undeclared_overrides
 from robossm_ros.nodes.sync import RateMeter, RollingStats
 from robossm_ros.sim import suites
+from robossm_ros.sim.episode_runner import EpisodeRunner
 from robossm_ros.sim.libero_env import LiberoEnv  # LIBERO itself loads when the first env is built
 from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS, check_render_detail
 

@@ -1,14 +1,13 @@
-"""One LIBERO episode, one action at a time: what the sim bridge does per action (ROS-free).
+"""One LIBERO evaluation episode, one action at a time: the single definition both evaluations step.
 
-The in-process evaluator (:func:`robossm_ros.eval.rollout.run_episode`) runs a whole episode in a
-loop; the bridge gets its actions one by one from a topic, so it needs the same semantics as a
-stepper. Evaluation over ROS in lockstep must reproduce the in-process outcomes, so this mirrors
-``run_episode`` exactly:
+The in-process evaluation (:func:`robossm_ros.eval.rollout.run_episode`) asks its policy for each action
+in a loop; the sim bridge (``sim_bridge_node``) gets its actions one by one from a topic. Both drive this
+runner, so an episode over ROS in lockstep is the in-process episode, down to the action hash:
 
 - ``start(i)``: ``env.reset(i)`` (settle steps included), step 0's observation;
 - ``step(a)``: the action is clipped to [-1, 1] (``clip_action``: policies regress actions), then one
-  simulator step; the episode ends on LIBERO's success or at ``max_steps``;
-- the outcome: success, steps taken, score (``robossm_ros.sim.suites.episode_score``: the fraction of
+  simulator step; the episode ends on LIBERO's success or after ``env.max_steps`` steps;
+- ``outcome()``: success, steps taken, score (``robossm_ros.sim.suites.episode_score``: the fraction of
   goal predicates for partial-credit suites, else success) and the SHA-256 of the applied actions
   (``robossm_ros.data.policy_io.ActionDigest``), so two rollouts can be compared action for action.
 """
@@ -27,19 +26,19 @@ class EpisodeRunner:
     """Steps one episode at a time on a LiberoEnv and reports its outcome.
 
     Args:
-        env: a :class:`robossm_ros.sim.libero_env.LiberoEnv` (cameras on).
-        suite: its suite name (for partial credit and the outcome record).
+        env: a :class:`robossm_ros.sim.libero_env.LiberoEnv` (cameras on), or anything with its ``reset``,
+            ``step``, ``goal_progress``, ``task_name`` and ``max_steps``.
+        suite: its suite name, for the outcome record (and partial credit when ``partial_credit`` is None).
+        partial_credit: score by the fraction of goal predicates met; None: as the suite does.
     """
 
-    def __init__(self, env, suite: str):
+    def __init__(self, env, suite: str = "", partial_credit: bool | None = None):
         self.env = env
         self.suite = suite
-        self.partial_credit = uses_partial_credit(suite)
+        self.partial_credit = uses_partial_credit(suite) if partial_credit is None else bool(partial_credit)
         self.episode = -1
+        self.init_state = -1
         self.active = False
-        self._reset_record()
-
-    def _reset_record(self) -> None:
         self.steps = 0
         self.success = False
         self._digest = ActionDigest()
@@ -50,15 +49,18 @@ class EpisodeRunner:
         obs = self.env.reset(int(init_state))
         self.episode += 1
         self.init_state = int(init_state)
-        self._reset_record()
-        self.active = True
+        self.steps = 0
+        self.success = False
+        self._digest = ActionDigest()
+        self._t0 = time.monotonic()
+        self.active = self.env.max_steps > 0
         return obs
 
     def step(self, action: np.ndarray) -> tuple[dict, bool]:
-        """Apply one action; return (observation, episode over).
+        """Apply one action (clipped to [-1, 1]); return (observation, episode over).
 
         Raises:
-            ValueError: the action is not 7 finite values in [-1, 1] (from LiberoEnv).
+            ValueError: the action is not 7 finite values (from LiberoEnv).
             RuntimeError: no episode is running.
         """
         if not self.active:
@@ -68,6 +70,7 @@ class EpisodeRunner:
         self._digest.update(action)
         self.steps += 1
         self.success = bool(success)
+        done = bool(done) or self.steps >= self.env.max_steps
         if done:
             self.active = False
         return obs, done
@@ -75,7 +78,7 @@ class EpisodeRunner:
     def outcome(self, reason: str | None = None) -> dict[str, Any]:
         """The episode record (ends the episode if it is still running)."""
         self.active = False
-        progress = self.env.goal_progress() if self.partial_credit else []  # read only to score
+        progress = self.env.goal_progress() if self.partial_credit else []  # privileged state: read only to score
         score = episode_score(progress, self.partial_credit, success=self.success)
         if reason is None:
             reason = "success" if self.success else "max_steps"
