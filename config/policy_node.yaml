@@ -22,7 +22,8 @@ policy_node:
     # realtime: a timer at control_rate_hz answers the freshest observation;
     # lockstep: answer each observation triple exactly once (with sim_bridge_node mode lockstep).
     mode: realtime  # read by configure
-    control_rate_hz: 20.0  # in [1, 1000] Hz; the default is the wire contract's (msg_specs/topics.yaml)
+    # control_rate_hz (realtime, in [1, 1000] Hz) is not set here: its default is the wire contract's
+    # control rate (msg_specs/topics.yaml). Add it to run at another rate.
     # Task instruction, for language-conditioned checkpoints only (`w/ lang`, MTL); empty = the one
     # recorded in the first prompt bag. Settable at run time (the prompt is prefilled again).
     instruction: ""

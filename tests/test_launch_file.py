@@ -53,9 +53,9 @@ def _declared(executable: str) -> set[str]:
 
         return {p.name for p in parameters()}
     if executable == "sim_bridge_node":
-        from robossm_ros.nodes.sim_bridge_node import PARAMETERS
+        from robossm_ros.nodes.sim_bridge_params import parameters as bridge_parameters
 
-        return {p[0] for p in PARAMETERS}
+        return {p.name for p in bridge_parameters()}
     return set(re.findall(r'declare_parameter\("(\w+)"', (ROOT / "robossm_ros" / "nodes" / f"{executable}.py").read_text()))
 
 

@@ -84,7 +84,8 @@ def test_installed_executables_resolve_like_ros2_run():
 
 
 def test_example_node_parameters_match_the_declared_ones():
-    """config/policy_node.yaml documents exactly the parameters policy_node declares."""
+    """config/policy_node.yaml documents exactly the parameters policy_node declares, with their defaults;
+    the control rate only in a comment, since its default is the wire contract's (one home: msg_specs)."""
     from pathlib import Path
 
     import yaml
@@ -92,12 +93,17 @@ def test_example_node_parameters_match_the_declared_ones():
     root = Path(__file__).resolve().parents[1]
     from robossm_ros.nodes.params import parameters
 
-    example = yaml.safe_load((root / "config" / "policy_node.yaml").read_text())["policy_node"]["ros__parameters"]
+    text = (root / "config" / "policy_node.yaml").read_text()
+    example = yaml.safe_load(text)["policy_node"]["ros__parameters"]
     flat = {f"{k}.{sub}" if isinstance(v, dict) else k for k, v in example.items()
             for sub in (v if isinstance(v, dict) else [None])}
+    from_contract = {"control_rate_hz"}
     declared = {p.name for p in parameters()}
-    assert flat == declared
+    assert flat == declared - from_contract
+    assert all(f"# {name} " in text for name in from_contract)
     for p in parameters():  # and with the declared defaults
+        if p.name in from_contract:
+            continue
         value = example[p.name.split(".")[0]][p.name.split(".")[1]] if "." in p.name else example[p.name]
         if p.name not in ("checkpoint", "prompt_bags"):  # placeholders to replace
             assert value == p.default, (p.name, value, p.default)

@@ -44,7 +44,9 @@ class UnsupportedEncodingError(ConversionError):
 
 @dataclass(frozen=True)
 class WireContract:
-    """The parts of the wire contract the nodes need (topic names are relative)."""
+    """The parts of the wire contract the nodes convert by (topic names are relative). Its control rate is
+    read from :func:`robossm_ros.data.contract.load_contract` where it is a default: each node's
+    ``control_rate_hz`` parameter."""
 
     agentview_topic: str
     wrist_topic: str
@@ -53,7 +55,6 @@ class WireContract:
     image_encoding: str
     joint_names: tuple[str, ...]  # 7 arm joints then 2 gripper fingers
     action_names: tuple[str, ...]  # 7 action components
-    control_rate_hz: float
 
 
 @lru_cache(maxsize=1)
@@ -69,7 +70,7 @@ def wire_contract() -> WireContract:
         agentview_topic=t["agentview_image"].name, wrist_topic=t["wrist_image"].name,
         joint_states_topic=t["joint_states"].name, action_topic=t["action"].name,
         image_encoding=t["agentview_image"].encoding, joint_names=c.joint_names,
-        action_names=c.action_names, control_rate_hz=c.control_rate_hz)
+        action_names=c.action_names)
 
 
 # --------------------------------------------------------------------------------------------- stamps

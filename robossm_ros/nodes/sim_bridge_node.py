@@ -39,14 +39,14 @@ Episodes: ``autostart`` begins one at start-up; ``auto_advance`` begins the next
 when one ends; otherwise call a service. With ``policy_reset_service`` (e.g. "/policy_node/reset")
 the bridge calls that std_srvs/Trigger and publishes the episode's first observation only after it
 answered: the policy then starts every episode from a fresh prompt state, in order, which is what
-makes lockstep evaluation deterministic across episodes. Parameters (suite, task, image_size,
-checkpoint, seed, max_steps, init_state) take effect at the next episode.
+makes lockstep evaluation deterministic across episodes. Parameters
+(:mod:`robossm_ros.nodes.sim_bridge_params`) take effect at the next episode, but for resend_s and
+auto_advance (at once) and autostart (read-only).
 """
 from __future__ import annotations
 
 import json
 import sys
-import textwrap
 import time
 
 import numpy as np
@@ -59,96 +59,25 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from robossm_ros.data.episode import IMAGE_SIZE, IMAGE_SIZE_RANGE, check_image_size
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.convert import ConversionError
-from robossm_ros.nodes.params import value_type_name
-from robossm_ros.nodes.spin import spin_node, warn_undeclared_overrides
+from robossm_ros.nodes.declare import declare_parameters, first_problem, request_refusal
+from robossm_ros.nodes.params import parameter_usage
+from robossm_ros.nodes.sim_bridge_params import image_size_for, parameters, validate_parameter
+from robossm_ros.nodes.spin import spin_node
 from robossm_ros.nodes.sync import RateMeter, RollingStats
 from robossm_ros.sim import suites
 from robossm_ros.sim.episode_runner import EpisodeRunner
 from robossm_ros.sim.libero_env import LiberoEnv  # LIBERO itself loads when the first env is built
-from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_DETAILS, check_render_detail
 
-MODES = ("lockstep", "realtime")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 OUTCOMES = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-PARAMETERS = (  # name, default, what it does (declared in this order; listed by --help)
-    ("suite", "libero_object", "task suite (suites.yaml) or LIBERO benchmark name"),
-    ("task", "", "LIBERO task name; '' = the suite's first test task"),
-    ("init_state", 0, "LIBERO init state of the next episode"),
-    ("max_steps", 0, "episode limit; 0 = the suite's"),
-    ("image_size", 0, f"camera resolution (square), in [{IMAGE_SIZE_RANGE[0]}, {IMAGE_SIZE_RANGE[1]}]; 0 = the "
-                      f"checkpoint's (encoder.image_size), or {IMAGE_SIZE} without one"),
-    ("checkpoint", "", "the served policy's checkpoint, read for its image size only (image_size 0); '' = none"),
-    ("seed", 0, "simulator reset seed"),
-    ("render_detail", RENDER_DETAIL, f"what the cameras draw: {' or '.join(RENDER_DETAILS)} (visual meshes reduced, "
-                                     "same physics; README Rendering)"),
-    ("mode", "realtime", "realtime (step at control_rate_hz) or lockstep (one step per answering action)"),
-    ("control_rate_hz", convert.wire_contract().control_rate_hz, "realtime step rate"),
-    ("resend_s", 1.0, "lockstep: re-publish the observation if nothing answered it within this (s)"),
-    ("autostart", True, "begin an episode at start-up"),
-    ("auto_advance", False, "begin the next episode (init_state + 1) when one ends"),
-    ("policy_reset_service", "", "std_srvs/Trigger called before each episode's first observation "
-                                 "(e.g. /policy_node/reset); '' = none"),
-    ("policy_reset_timeout_s", 30.0, "how long to wait for that service"),
-)
-
-
 def usage() -> str:
     """``sim_bridge_node --help``."""
-    lines = ["usage: sim_bridge_node [-h] [--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r FROM:=TO] ...]",
-             "", (__doc__ or "").strip(), "", "parameters (default):"]
-    for name, default, what in PARAMETERS:
-        lines.append(f"  {name} ({default!r})")
-        lines += textwrap.wrap(what, 100, initial_indent=" " * 6, subsequent_indent=" " * 6)
-    return "\n".join(lines) + "\n"
-
-
-def _validate(params) -> str | None:
-    """Reason a parameter update is rejected, or None."""
-    for p in params:
-        v = p.value
-        if p.name == "mode" and v not in MODES:
-            return f"mode must be one of {MODES}, got {v!r}"
-        if p.name == "render_detail":
-            try:
-                check_render_detail(v)
-            except ValueError as exc:
-                return str(exc)
-        if p.name in ("control_rate_hz", "resend_s", "policy_reset_timeout_s") and not (isinstance(v, (int, float)) and v > 0):
-            return f"{p.name} must be > 0, got {v!r}"
-        if p.name == "image_size" and v != 0:
-            try:
-                check_image_size(v)
-            except ValueError as exc:
-                return f"{exc} (or 0: the checkpoint's)"
-        if p.name == "checkpoint" and not isinstance(v, str):
-            return f"checkpoint must be a string (a checkpoint directory, or '' for none), got {v!r}"
-        if p.name in ("init_state", "max_steps", "seed") and not (isinstance(v, int) and v >= 0):
-            return f"{p.name} must be an int >= 0 (max_steps 0 = the suite's limit), got {v!r}"
-        if p.name == "suite" and not v:
-            return "suite must not be empty"
-    return None
-
-
-def image_size_for(image_size: int, checkpoint: str) -> int:
-    """The camera resolution to render: ``image_size``, or when it is 0 the checkpoint's (its
-    ``encoder.image_size``), or :data:`~robossm_ros.data.episode.IMAGE_SIZE` without a checkpoint.
-
-    Raises:
-        CheckpointError (a ValueError): the checkpoint cannot be read.
-    """
-    if image_size:
-        return check_image_size(image_size)
-    if not checkpoint:
-        return IMAGE_SIZE
-    # deferred: torch (robossm_ros.models imports it): only a bridge told a checkpoint pays for loading it
-    from robossm_ros.models.checkpoint import checkpoint_image_size
-
-    return checkpoint_image_size(checkpoint)
+    return ("usage: sim_bridge_node [-h] [--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r FROM:=TO] ...]\n\n"
+            + (__doc__ or "").strip() + "\n\n" + parameter_usage("sim_bridge_node", parameters()) + "\n")
 
 
 class SimBridgeNode(Node):
@@ -156,10 +85,8 @@ class SimBridgeNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("sim_bridge_node", **kwargs)
-        for name, default, _ in PARAMETERS:
-            self.declare_parameter(name, default)
-        warn_undeclared_overrides(self)
-        bad = _validate([self.get_parameter(n) for n in self._parameter_names()])
+        declare_parameters(self, parameters(), validate_parameter, prefix="sim_bridge_node: bad parameter: ")
+        bad = first_problem(self, parameters(), validate_parameter)
         if bad:
             raise ValueError(f"sim_bridge_node: bad parameter: {bad}")
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -202,13 +129,16 @@ class SimBridgeNode(Node):
             self._start_episode()
 
     # ----------------------------------------------------------------------------- parameters
-    @staticmethod
-    def _parameter_names() -> tuple[str, ...]:
-        return ("suite", "task", "init_state", "max_steps", "image_size", "checkpoint", "seed", "render_detail", "mode",
-                "control_rate_hz", "resend_s", "policy_reset_timeout_s")
+    def set_parameters_atomically(self, parameter_list):
+        """Refuse, with a reason naming the parameter and what it expects, a request rclpy would refuse
+        with a bare one (a type, a range); the rest goes to rclpy. The parameter services come through here."""
+        bad = request_refusal(self, parameter_list, validate_parameter)
+        if bad:
+            return SetParametersResult(successful=False, reason=bad)
+        return super().set_parameters_atomically(parameter_list)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
-        bad = _validate(params)
+        bad = next((r for p in params if (r := validate_parameter(p.name, p.value))), None)
         return SetParametersResult(successful=bad is None, reason=bad or "")
 
     def _param(self, name):
@@ -447,7 +377,7 @@ class SimBridgeNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run robossm_ros sim_bridge_node``."""
     return spin_node(SimBridgeNode, "sim_bridge_node", args, startup_errors=(ValueError,), usage=usage,
-                     parameter_types={name: value_type_name(default) for name, default, _ in PARAMETERS})
+                     parameter_types={p.name: p.type_name for p in parameters()})
 
 
 if __name__ == "__main__":

@@ -11,23 +11,12 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 from robossm_ros.nodes.discovery import default_local_discovery
-from robossm_ros.nodes.params import override_parse_problem, undeclared_overrides
+from robossm_ros.nodes.params import override_parse_problem
 from robossm_ros.workers import die_with_parent_from_env
 
 FLUSH_S = 0.5
 """After a node finishes itself (a lifecycle shutdown), how long it keeps spinning so that the reply to
 the request that finished it reaches the caller before the process exits."""
-
-
-def warn_undeclared_overrides(node) -> None:
-    """Log a warning naming every start-up override (``-p NAME:=VALUE``, a params file) that is none of
-    ``node``'s parameters (call it once they are declared): rclpy keeps such overrides (in
-    ``Node._parameter_overrides``, which has no public accessor) without a word, so a typo left a parameter
-    at its default silently."""
-    warning = undeclared_overrides(getattr(node, "_parameter_overrides", {}), node.list_parameters([], 0).names,
-                                   node.get_name())
-    if warning:
-        node.get_logger().warning(warning)
 
 
 def wants_help(args: list[str] | None) -> bool:

@@ -43,8 +43,8 @@ def test_the_node_takes_the_checkpoint_s_image_size_without_a_parameter(tmp_path
                                                                 Parameter("autostart", value=False)])
             try:
                 assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.configure_error
-                assert node.image_hw == (40, 40)
-                assert {fit.out_hw for fit in node._fits.values()} == {(40, 40)}
+                assert node.inputs.image_hw == (40, 40)
+                assert {fit.out_hw for fit in node.inputs.fits.values()} == {(40, 40)}
             finally:
                 node.destroy_node()
         finally:
@@ -52,8 +52,8 @@ def test_the_node_takes_the_checkpoint_s_image_size_without_a_parameter(tmp_path
 
 
 def test_a_crop_box_larger_than_the_frames_is_named_in_the_diagnostics(tiny_checkpoint):
-    """Issue 20: a crop_box larger than the camera frame dropped every frame while the diagnostics said
-    "no message yet"; now they say the frames are dropped and why (in process: no topic traffic)."""
+    """A crop_box larger than the camera frames drops every frame: the diagnostics say that the frames are
+    dropped and why, not "no message yet" (issue 20; in process: no topic traffic)."""
     import rclpy
     from rclpy.lifecycle import TransitionCallbackReturn
     from rclpy.parameter import Parameter
@@ -77,10 +77,10 @@ def test_a_crop_box_larger_than_the_frames_is_named_in_the_diagnostics(tiny_chec
                 frame = np.zeros((32, 32, 3), np.uint8)
                 for k in range(3):
                     stamp = time.time_ns()
-                    node._on_image("agentview", convert.array_to_image(frame, stamp))
-                    node._on_image("wrist", convert.array_to_image(frame, stamp))
-                    node._on_joints(convert.arrays_to_joint_state(np.zeros(7), np.zeros(2), stamp))
-                node._control_tick()
+                    node.inputs.on_image("agentview", convert.array_to_image(frame, stamp))
+                    node.inputs.on_image("wrist", convert.array_to_image(frame, stamp))
+                    node.inputs.on_joints(convert.arrays_to_joint_state(np.zeros(7), np.zeros(2), stamp))
+                node.control.tick()
                 published = []
                 node._pub_diag.publish = published.append
                 node._publish_diagnostics()
@@ -312,8 +312,9 @@ def test_policy_node_bad_checkpoint_exits_with_clear_error(ros_install, prompt_b
 
 
 def test_start_up_parameter_typos_and_unparsable_overrides_are_named(ros_install, tmp_path):
-    """Issue 20: `-p gama:=0.5` was ignored without a word (each node now warns, naming every override it
-    does not have); `-p prompt_bags:=[a,1]` (a list rcl does not parse) ended in an RCLError traceback."""
+    """Each node warns about `-p gama:=0.5`, naming every override it does not have, and refuses
+    `-p prompt_bags:=[a,1]` (a list rcl does not parse) in one line naming the parameter, not an RCLError
+    traceback (issue 20)."""
     with Launcher(install=ros_install, log_dir=tmp_path) as launch:
         typo = launch.start("policy_node", params={"checkpoint": str(tmp_path / "nope")},
                             extra_args=["--ros-args", "-p", "gama:=0.5", "-p", "wrist.crop:=[1,2]"])

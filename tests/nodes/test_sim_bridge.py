@@ -90,12 +90,11 @@ def test_the_bridge_renders_at_the_checkpoint_s_image_size(image_size, tmp_path)
     from robossm_ros.data.episode import IMAGE_SIZE
     from robossm_ros.models.checkpoint import save_policy
     from robossm_ros.models.icrt import _TINY_ENCODER, ICRTConfig, ICRTPolicy
-    from robossm_ros.nodes.sim_bridge_node import PARAMETERS, _validate, image_size_for
-    from rclpy.parameter import Parameter
+    from robossm_ros.nodes.sim_bridge_params import image_size_for, parameters, validate_parameter
 
     ckpt = save_policy(ICRTPolicy(ICRTConfig.from_name("tiny", encoder={**_TINY_ENCODER, "image_size": 40})),
                        tmp_path / "ckpt40")
-    assert dict((n, d) for n, d, _ in PARAMETERS)["image_size"] == 0
+    assert {p.name: p.default for p in parameters()}["image_size"] == 0
     assert image_size_for(image_size, str(ckpt)) == (image_size or 40)
     assert image_size_for(image_size, "") == (image_size or IMAGE_SIZE)
-    assert "image_size must be an int in [32, 1024]" in _validate([Parameter("image_size", value=16)])
+    assert "image_size must be an int in [32, 1024]" in validate_parameter("image_size", 16)
