@@ -11,6 +11,9 @@ and so does ``importlib.import_module("...")`` with a literal name.
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -105,6 +108,22 @@ def test_the_nodes_do_not_import_the_evaluation():
         found += [f"{module} imports {t}" for t in sorted(imported(tree, module, path.name == "__init__.py", known))
                   if t == f"{PACKAGE}.eval" or t.startswith(f"{PACKAGE}.eval.")]
     assert not found, "\n".join(found)
+
+
+def test_importing_the_nodes_loads_no_evaluation_module():
+    """The same as Python sees it: every module of ``nodes`` imported in a fresh interpreter leaves no module
+    of ``eval`` in sys.modules, so no core module a node imports brings the evaluation along either."""
+    names = sorted(module_name(p, ROOT) for p in (ROOT / PACKAGE / "nodes").rglob("*.py"))
+    code = ("import importlib, sys\n"
+            f"for name in {names!r}:\n"
+            "    importlib.import_module(name)\n"
+            f"print(sorted(m for m in sys.modules if m == '{PACKAGE}.eval' or m.startswith('{PACKAGE}.eval.')))\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    # generous: the imports load torch, rclpy and the simulator wrapper, slow on a loaded machine
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.strip().splitlines()[-1] == "[]", res.stdout[-2000:]
 
 
 def test_the_check_sees_every_kind_of_import(tmp_path):
