@@ -44,7 +44,7 @@ from robossm_ros.sim.libero_env import LiberoEnv
 from robossm_ros.sim.render_detail import render_detail_option
 from robossm_ros.sim.suites import DEFAULT_SUITE
 
-MODES = ("lockstep", "realtime")
+from robossm_ros.data.policy_io import MODES
 COMPARED = ("init_state", "success", "steps", "score")  # fields in-process and over-ROS must share
 
 
