@@ -174,7 +174,7 @@ def node_params(checkpoint: str, prompt_bags: list[str], mode: str, device: str,
                 camera_reliable: bool = True) -> dict:
     """The benchmarked policy_node's parameters. ``checkpoint`` is resolved here (a directory, either of its
     files, or ``pretrained:NAME``): the node runs in another directory, and ``pretrained:NAME`` read as a
-    path used to name no checkpoint (the node exited, the probe waited 300 s).
+    path would name no checkpoint there.
 
     Raises:
         CheckpointError: ``checkpoint`` names no checkpoint.

@@ -46,7 +46,7 @@ def find_bags(sources: str | Path | Iterable[str | Path]) -> list[Path]:
 def _walk(path: Path, seen: set[tuple[int, int]] | None = None) -> Iterator[Path]:
     """The bags under ``path``. Symbolic links are followed, but every directory is entered once
     (``seen`` holds (device, inode) of the directories visited): a link back up the tree (a symlink
-    loop) used to recurse for ever, hanging `bags inspect`, node start-up and prompt changes."""
+    loop) would otherwise recurse for ever, hanging `bags inspect`, node start-up and prompt changes."""
     st = path_stat(path)  # a BagError naming it if it cannot be read
     if st is None:
         raise BagError(f"{path}: does not exist")

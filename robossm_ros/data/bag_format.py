@@ -82,6 +82,6 @@ def is_bag_dir(path: Path) -> bool:
         meta = os.stat(path / "metadata.yaml")
     except (FileNotFoundError, NotADirectoryError):
         return False
-    except OSError as exc:  # a directory that cannot be listed (chmod 000) used to raise PermissionError
+    except OSError as exc:  # a directory that cannot be listed (chmod 000): a BagError naming it
         raise BagError(f"{path}: directory cannot be read ({exc.strerror or exc})") from None
     return stat.S_ISREG(meta.st_mode)

@@ -49,7 +49,7 @@ class _Stream:
 def _decode_images(s: _Stream, src: Path, role: str, image_size: tuple[int, int] | None) -> np.ndarray:
     """(N, H, W, 3) uint8 from the stream's Image messages. Every header (encoding, size, step, data
     length) is checked against the contract before the array is allocated: a header claiming 65535x65535
-    over a few bytes of data used to ask for a 1.43 TiB array. Checked, the array holds no more bytes than
+    over a few bytes of data would otherwise ask for a 1.43 TiB array. Checked, the array holds no more bytes than
     the messages already read."""
     if not s.msgs:
         raise BagError(f"{src}: topic {s.topic!r} ({role}) has no messages")

@@ -202,7 +202,7 @@ class PromptManager:
 
     def _check_values(self, ep: Episode, where: str) -> None:
         """Every proprio value must survive the policy's normalisation in its dtype (a 1e38 joint in a
-        prompt bag used to poison the prompt state for good)."""
+        prompt bag would poison the prompt state for good)."""
         problem = proprio_problem(self.policy, ep.proprio)
         if problem:
             raise ValueError(f"{where}: {problem}")

@@ -7,8 +7,8 @@ Keeping this logic free of rclpy lets the tests drive it with plain numbers.
 Two policies, one class:
 
 - real time: the latest sample of each input; all must be younger than ``max_age_ns`` (no action
-  from stale data) and stamped at most ``max_future_ns`` ahead of now (a sample stamped 0.45 s ahead
-  used to be answered and, as the watermark, silently block the next 8 valid observations), and the
+  from stale data) and stamped at most ``max_future_ns`` ahead of now (answered, a sample stamped 0.45 s
+  ahead would become the watermark and silently block the valid observations after it), and the
   observation (stamped with the *oldest* of its parts: an observation is as old as its oldest input)
   must be newer than the last one answered, so a slow camera never makes the recurrent policy step
   twice on the same frame.
@@ -21,8 +21,8 @@ Two policies, one class:
   silently.
 
 Messages the node could not convert are reported with :meth:`ObservationSync.dropped`: until a valid one
-of that input comes, a "missing" or "stale" result says that its messages are being dropped and why (a
-``crop_box`` larger than the frames used to drop every frame while the diagnostics said "no message yet").
+of that input comes, a "missing" or "stale" result says that its messages are being dropped and why (e.g. a
+``crop_box`` larger than the frames drops every frame, and the diagnostics say so rather than "no message yet").
 """
 from __future__ import annotations
 

@@ -167,7 +167,7 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
     try:
         deadline = time.monotonic() + 300  # start-up may include compiling the step
         while any(p.get_subscription_count() == 0 for p in pubs.values()):
-            check_alive()  # a node that failed to start used to leave the probe waiting the full 300 s
+            check_alive()  # a node that failed to start ends the wait at once, not after 300 s
             if time.monotonic() > deadline:
                 raise TimeoutError("policy_node did not subscribe to the observation topics within 300 s")
             time.sleep(0.05)
