@@ -50,6 +50,10 @@ class ObjectPositionHead(nn.Module):
         self.proj = nn.Linear(d_model, 3 * len(self.objects))
         self.register_buffer("centers", torch.as_tensor(np.asarray(centers, np.float32)), persistent=False)
 
+    def positions(self, h: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(B, T, n_objects, 3) predicted position of each object (m, world); ``target``/``valid`` unused."""
+        return self.proj(h.float()).view(*h.shape[:2], len(self.objects), 3) * SCALE_M + self.centers
+
     def forward(self, h: torch.Tensor, batch: Mapping) -> tuple[torch.Tensor, dict]:
         """Weighted L1 (in 10 cm units) over the valid frames and the objects present there.
 
@@ -128,16 +132,21 @@ class ObjectSetHead(nn.Module):
             (weighted loss, {"aux_l1_cm": mean absolute error of the matched pairs in cm}).
         """
         target = batch["object_pos"].to(h.device)
+        valid = batch["mask"].to(h.device)[..., None] & torch.isfinite(target).all(-1)
+        goal = torch.nan_to_num(target)
+        n = (valid.sum() * 3).clamp(min=1)
+        l1 = ((self.positions(h, goal, valid) - goal).abs() * valid[..., None]).sum() / n / SCALE_M
+        return self.weight * l1, {"aux_l1_cm": float(l1.detach()) * SCALE_M * 100}
+
+    def positions(self, h: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """(B, T, n_objects, 3): for each object present (``valid``), the point matched to it at ``target``
+        (:func:`match_sets`); absent objects get slot 0's point."""
         B, T, n_obj = target.shape[:3]
         pred = self.points(h).reshape(B * T, self.slots, 3)
-        valid = (batch["mask"].to(h.device)[..., None] & torch.isfinite(target).all(-1)).reshape(B * T, n_obj)
-        goal = torch.nan_to_num(target).reshape(B * T, n_obj, 3)
-        slot = torch.from_numpy(match_sets(pred.detach().cpu().numpy(), goal.cpu().numpy(),
-                                           valid.cpu().numpy())).to(h.device)
-        matched = torch.gather(pred, 1, slot.clamp(min=0)[..., None].expand(-1, -1, 3))  # (N, n_obj, 3)
-        n = (valid.sum() * 3).clamp(min=1)
-        l1 = ((matched - goal).abs() * valid[..., None]).sum() / n / SCALE_M
-        return self.weight * l1, {"aux_l1_cm": float(l1.detach()) * SCALE_M * 100}
+        slot = torch.from_numpy(match_sets(pred.detach().cpu().numpy(), target.reshape(B * T, n_obj, 3).cpu().numpy(),
+                                           valid.reshape(B * T, n_obj).cpu().numpy())).to(h.device)
+        matched = torch.gather(pred, 1, slot.clamp(min=0)[..., None].expand(-1, -1, 3))
+        return matched.view(B, T, n_obj, 3)
 
 
 def object_head(kind: str, d_model: int, cache: DemoCache, episodes: list[int], weight: float) -> nn.Module:

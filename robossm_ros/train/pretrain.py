@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from robossm_ros.data.episode import CAMERAS
 from robossm_ros.models.checkpoint import load_policy, save_policy
-from robossm_ros.train.auxiliary import AUX_FILE, SCALE_M, ObjectSetHead, match_sets, object_head
+from robossm_ros.train.auxiliary import AUX_FILE, object_head
 from robossm_ros.train.cache import build_cache
 from robossm_ros.train.config import TrainConfig
 from robossm_ros.train.dataset import Augment
@@ -155,12 +155,7 @@ class EncoderPretrainer:
             h, batch = self._embed(self.val_set.batch(np.arange(j, min(j + VAL_CHUNK, len(self.val_set)))))
             target = batch["object_pos"]
             valid = torch.isfinite(target).all(-1)
-            if isinstance(self.head, ObjectSetHead):  # each object against its matched point
-                points = self.head.points(h)[:, 0]  # (N, slots, 3)
-                slot = match_sets(points.numpy(), torch.nan_to_num(target[:, 0]).numpy(), valid[:, 0].numpy())
-                pred = torch.gather(points, 1, torch.from_numpy(slot).clamp(min=0)[..., None].expand(-1, -1, 3))[:, None]
-            else:
-                pred = self.head.proj(h.float()).view(*h.shape[:2], len(self.head.objects), 3) * SCALE_M + self.head.centers
+            pred = self.head.positions(h, torch.nan_to_num(target), valid)
             err = (pred - torch.nan_to_num(target))[valid]  # (n, 3) m
             abs_sum += float(err.abs().sum())
             dist_sum += float(err.norm(dim=-1).sum())
