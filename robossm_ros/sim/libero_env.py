@@ -23,7 +23,8 @@ import numpy as np
 
 from robossm_ros.data.episode import ACTION_DIM, IMAGE_SIZE, check_image_size
 from robossm_ros.sim import suites as _suites
-from robossm_ros.sim.render_detail import RENDER_DETAIL, RenderStats, apply_render_detail, check_render_detail
+from robossm_ros.sim.render_detail import (RENDER_DETAIL, RenderStats, apply_render_detail, check_render_detail,
+                                           configure_rasterizer)
 from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
 
 # LIBERO's camera names for the project's two cameras ("agentview", "wrist").
@@ -184,6 +185,7 @@ class LiberoEnv:
         os.environ.setdefault("MUJOCO_GL", "egl")
         if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+        configure_rasterizer()
         from libero.libero import get_libero_path  # deferred: LIBERO only when an env is built, after MUJOCO_GL
         from libero.libero.envs.env_wrapper import ControlEnv  # deferred: imports robosuite and mujoco
 

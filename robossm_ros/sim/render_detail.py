@@ -24,6 +24,13 @@ What ``fast`` touches, and what it leaves alone:
 - and each camera is sent only the geoms whose bounding sphere meets its view frustum (MuJoCo sends
   every geom to every camera; the wrist camera sees a few of them). That part changes no pixel.
 
+How the pixels are made is set too (:func:`configure_rasterizer`, for both settings): Mesa's software
+rasteriser (llvmpipe) splits a frame into 64x64 tiles and hands them to worker threads, one per core by
+default. A 64-128 px camera is one to four tiles, so the threads only add hand-offs, and with two demo
+or evaluation workers on two cores they compete with the other process: rasterising in the calling
+thread (``LP_NUM_THREADS=0``) gives the same pixels, bit for bit (``tests/sim/test_render_detail.py``),
+in about 0.7x the time at 64 px (``robossm bench sim``). A value the user set is kept.
+
 Reductions are cached per mesh under ``$ROBOSSM_DATA/cache/render_meshes/``, keyed on the mesh's
 compiled arrays and the settings below (a changed asset or setting is a new key, never a stale
 hit); a scene's first build computes them (~1 s).
@@ -58,6 +65,20 @@ MAX_EDGE_M = 0.25
 MuJoCo lights per vertex (Gouraud): a table top re-triangulated into a few large faces under a spot
 light is shaded differently, although its shape is the same."""
 _ALGORITHM = "weld-pos-uv(-normal)+meshopt_simplify+nearest-stored-normal-maxedge-v3"  # part of every cache key
+
+
+RASTERIZER_THREADS = "0"
+"""llvmpipe's rasteriser threads (``LP_NUM_THREADS``) unless the environment says otherwise: none, the
+frame is rasterised in the thread that renders (same pixels; faster for frames of a few tiles)."""
+
+
+def configure_rasterizer() -> str:
+    """Set ``LP_NUM_THREADS`` to :data:`RASTERIZER_THREADS` unless it is set, and return the value in force.
+
+    Must run before the process's first GL context (Mesa reads it once, when its driver loads): the
+    env wrapper calls it before it imports LIBERO.
+    """
+    return os.environ.setdefault("LP_NUM_THREADS", RASTERIZER_THREADS)
 
 
 def render_detail_option(recorded: str):

@@ -140,3 +140,39 @@ def test_culling_changes_no_pixel(tmp_path, monkeypatch):
                 b = sim.render(camera_name=cam, width=64, height=64)
                 np.testing.assert_array_equal(a, b)
         context.render = culled
+
+
+def test_configure_rasterizer_keeps_what_the_user_set(monkeypatch):
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    assert R.configure_rasterizer() == R.RASTERIZER_THREADS
+    monkeypatch.setenv("LP_NUM_THREADS", "2")
+    assert R.configure_rasterizer() == "2"
+
+
+_FRAMES = """
+import sys
+import numpy as np
+from robossm_ros.sim.libero_env import LiberoEnv
+with LiberoEnv("libero_object", sys.argv[1], render_detail="fast") as env:
+    frames = [env.reset(3)]
+    for a in np.random.default_rng(0).uniform(-0.8, 0.8, (6, 7)):
+        frames.append(env.step(a)[0])
+np.save(sys.argv[2], np.stack([np.concatenate([f["agentview"], f["wrist"]]) for f in frames]))
+"""
+
+
+def test_rasterizer_threads_change_no_pixel(tmp_path):
+    """The same episode rendered with llvmpipe's worker threads and without them (each in its own
+    process: Mesa reads the setting once) gives the same bytes."""
+    import os
+    import subprocess
+    import sys
+
+    out = {}
+    for threads in ("2", "0"):
+        env = dict(os.environ, LP_NUM_THREADS=threads, ROBOSSM_DATA=str(tmp_path))
+        out[threads] = tmp_path / f"frames_{threads}.npy"
+        subprocess.run([sys.executable, "-c", _FRAMES, TASK, str(out[threads])], env=env, check=True, timeout=300)
+    a, b = np.load(out["2"]), np.load(out["0"])
+    assert a.shape[0] == 7 and a.std() > 10  # real frames, not blank ones
+    np.testing.assert_array_equal(a, b)
