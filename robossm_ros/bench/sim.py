@@ -1,11 +1,12 @@
 """``robossm bench sim``: what a simulator step costs under each render detail, and what the cameras see.
 
-Speed rows ``{renderer, image_size, cameras, step_ms, render_ms, physics_ms, faces_drawn}``: one env per
-(renderer, image size) of the same scene and init state, built side by side in this process and
-measured in interleaved rounds (so a change of machine load hits every row alike): ``step_ms`` is
-``LiberoEnv.step`` with both cameras, ``physics_ms`` the same step with rendering off, ``render_ms`` the
-two cameras rendered alone. The actions are the scripted expert's for that init state (a real
-episode's motion: the wrist camera looks at what a grasp looks at).
+Speed rows ``{renderer, rasterizer, image_size, cameras, step_ms, render_ms, physics_ms, faces_drawn}``: one
+env per (rasteriser, renderer, image size) of the same scene and init state, each in its own process
+(Mesa reads its rasteriser setting once per process: ``inline`` is the project's, ``threads`` Mesa's
+default), measured in interleaved rounds (so a change of machine load hits every row alike):
+``step_ms`` is ``LiberoEnv.step`` with both cameras, ``physics_ms`` the same step with rendering off,
+``render_ms`` the two cameras rendered alone. The actions are the scripted expert's for that init state
+(a real episode's motion: the wrist camera looks at what a grasp looks at).
 
 Fidelity row ``{pixel_mad, pixel_p99, frames, scenes, per_scene}``: the expert runs each scene once;
 its states, every ``--every`` steps, are rendered by a ``full`` and a ``fast`` env of the same scene
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from robossm_ros.sim.libero_env import LiberoEnv
-from robossm_ros.sim.render_detail import RENDER_DETAILS
+from robossm_ros.sim.render_detail import RASTERIZER_THREADS, RENDER_DETAILS
 
 SPEED_SCENE = ("libero_object", "pick_up_the_cream_cheese_and_place_it_in_the_basket", 3)
 FIDELITY_SCENES = (
@@ -54,38 +55,88 @@ def _median_ms(samples: list[float]) -> float:
     return round(1000 * float(np.median(samples)), 2)
 
 
-def speed_rows(sizes: list[int], steps: int, rounds: int, scene=SPEED_SCENE) -> list[dict]:
+RASTERIZERS = {"inline": RASTERIZER_THREADS, "threads": None}
+"""The rasteriser settings the speed rows compare: ``inline`` (the project's, ``LP_NUM_THREADS=0``) and
+``threads`` (Mesa's default: a worker thread per core, as LIBERO runs out of the box)."""
+
+
+def serve_speed(detail: str, size: int, steps: int, scene=SPEED_SCENE) -> None:
+    """One speed row's env in a child process: after ``ready``, each input line runs one round (``steps``
+    timed steps with both cameras, ``steps`` with rendering off, ``steps`` renders alone) and prints
+    its times as one JSON line; end of input ends it."""
+    import sys
+
     suite, task, init = scene
-    envs = {(d, s): LiberoEnv(suite, task, image_size=s, render_detail=d) for d in RENDER_DETAILS for s in sizes}
-    actions = expert_states(next(iter(envs.values())), init, every=10**9)[1]
-    times: dict = {k: {"step": [], "physics": [], "render": []} for k in envs}
-    for key, env in envs.items():
-        env.reset(init)
-        env.step(actions[0])  # first render: lazy buffers
-    t_of = {k: 0 for k in envs}
-    for _ in range(rounds):
-        for key, env in envs.items():
-            for phase in ("step", "physics"):
-                env.set_rendering(phase == "step")
-                for _ in range(steps):
-                    a = actions[t_of[key] % len(actions)]
-                    t0 = time.perf_counter()
-                    env.step(a)
-                    times[key][phase].append(time.perf_counter() - t0)
-                    t_of[key] += 1
-            env.set_rendering(True)
+    env = LiberoEnv(suite, task, image_size=size, render_detail=detail)
+    actions = expert_states(env, init, every=10**9)[1]
+    env.reset(init)
+    env.step(actions[0])  # first render: lazy buffers
+    t = 1
+    print(json.dumps({"ready": True, "faces_drawn": env.render_stats.faces_drawn}), flush=True)
+    for _ in sys.stdin:
+        times: dict = {"step": [], "physics": [], "render": []}
+        for phase in ("step", "physics"):
+            env.set_rendering(phase == "step")
             for _ in range(steps):
                 t0 = time.perf_counter()
-                env.observation()
-                times[key]["render"].append(time.perf_counter() - t0)
-    rows = []
-    for (detail, size), env in envs.items():
-        t = times[(detail, size)]
-        rows.append({"renderer": detail, "image_size": size, "cameras": len(CAMERAS), "scene": f"{suite}/{task}",
-                     "step_ms": _median_ms(t["step"]), "render_ms": _median_ms(t["render"]),
-                     "physics_ms": _median_ms(t["physics"]), "faces_drawn": env.render_stats.faces_drawn})
-        env.close()
-    return rows
+                env.step(actions[t % len(actions)])
+                times[phase].append(time.perf_counter() - t0)
+                t += 1
+        env.set_rendering(True)
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            env.observation()
+            times["render"].append(time.perf_counter() - t0)
+        print(json.dumps(times), flush=True)
+    env.close()
+
+
+def speed_rows(sizes: list[int], steps: int, rounds: int, scene=SPEED_SCENE) -> list[dict]:
+    """One row per (rasteriser, renderer, image size), each env in its own process (Mesa reads its
+    rasteriser setting once per process), measured in interleaved rounds so that a change of machine
+    load hits every row alike."""
+    import os
+    import subprocess
+    import sys
+
+    keys = [(r, d, s) for r in RASTERIZERS for d in RENDER_DETAILS for s in sizes]
+    procs, faces = {}, {}
+    for key in keys:
+        env = dict(os.environ)
+        env.pop("LP_NUM_THREADS", None)
+        if RASTERIZERS[key[0]] is not None:
+            env["LP_NUM_THREADS"] = RASTERIZERS[key[0]]
+        code = f"from robossm_ros.bench.sim import serve_speed; serve_speed({key[1]!r}, {key[2]}, {steps}, {scene!r})"
+        procs[key] = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=subprocess.DEVNULL, text=True, env=env)
+    times: dict = {k: {"step": [], "physics": [], "render": []} for k in keys}
+    try:
+        for key, proc in procs.items():
+            faces[key] = _reply(proc, key)["faces_drawn"]
+        for _ in range(rounds):
+            for key, proc in procs.items():
+                proc.stdin.write("round\n")
+                proc.stdin.flush()
+                for phase, samples in _reply(proc, key).items():
+                    times[key][phase] += samples
+    finally:
+        for proc in procs.values():
+            proc.stdin.close()
+        for proc in procs.values():
+            proc.wait(timeout=60)
+    suite, task, _ = scene
+    return [{"renderer": d, "rasterizer": r, "image_size": s, "cameras": len(CAMERAS), "scene": f"{suite}/{task}",
+             "step_ms": _median_ms(times[(r, d, s)]["step"]), "render_ms": _median_ms(times[(r, d, s)]["render"]),
+             "physics_ms": _median_ms(times[(r, d, s)]["physics"]), "faces_drawn": faces[(r, d, s)]}
+            for r, d, s in keys]
+
+
+def _reply(proc, key) -> dict:
+    line = proc.stdout.readline()
+    if not line:
+        raise RuntimeError(f"bench sim: the {key[1]} {key[2]} px env ({key[0]} rasteriser) exited "
+                           f"(exit status {proc.wait()}); run `robossm demos generate` for that scene to see why")
+    return json.loads(line)
 
 
 def fidelity(scenes=FIDELITY_SCENES, every: int = 6, picture: Path | None = None,
@@ -127,13 +178,18 @@ def fidelity(scenes=FIDELITY_SCENES, every: int = 6, picture: Path | None = None
 def run(sizes: list[int], steps: int = 10, rounds: int = 4, every: int = 6, json_path: str | None = None,
         picture: str | None = None, skip_fidelity: bool = False) -> dict:
     rows = speed_rows(sizes, steps, rounds)
-    print(f"{'renderer':8s} {'px':>4s} {'cams':>4s} {'step ms':>8s} {'render ms':>9s} {'physics ms':>10s} {'faces':>8s}")
+    print(f"{'renderer':8s} {'raster':7s} {'px':>4s} {'cams':>4s} {'step ms':>8s} {'render ms':>9s} {'physics ms':>10s} "
+          f"{'faces':>8s}")
     for r in rows:
-        print(f"{r['renderer']:8s} {r['image_size']:4d} {r['cameras']:4d} {r['step_ms']:8.1f} {r['render_ms']:9.1f} "
-              f"{r['physics_ms']:10.1f} {r['faces_drawn']:8d}")
+        print(f"{r['renderer']:8s} {r['rasterizer']:7s} {r['image_size']:4d} {r['cameras']:4d} {r['step_ms']:8.1f} "
+              f"{r['render_ms']:9.1f} {r['physics_ms']:10.1f} {r['faces_drawn']:8d}")
+    by = {(r["rasterizer"], r["renderer"], r["image_size"]): r["step_ms"] for r in rows}
     for s in sizes:
-        by = {r["renderer"]: r for r in rows if r["image_size"] == s}
-        print(f"{s} px: a step with both cameras is {by['full']['step_ms'] / by['fast']['step_ms']:.2f}x faster under fast")
+        for ras in RASTERIZERS:
+            print(f"{s} px, {ras} rasteriser: a step with both cameras is "
+                  f"{by[(ras, 'full', s)] / by[(ras, 'fast', s)]:.2f}x faster under fast")
+        print(f"{s} px: the project's default (fast, inline) is {by[('threads', 'full', s)] / by[('inline', 'fast', s)]:.2f}x "
+              f"faster than LIBERO as shipped (full, threads)")
     out = {"speed": rows}
     if not skip_fidelity:
         fid = fidelity(every=every, picture=Path(picture) if picture else None)
