@@ -12,12 +12,17 @@ import numpy as np
 
 from robossm_ros.sim.experts.base import (GRIPPER_CLOSE, GRIPPER_OPEN, OSC_POS_SCALE, Phase,
                                           PhaseExpert, hand_rotation, offset_from_start, rise_to,
-                                          yaw_for_closing)
+                                          rotvec, yaw_for_closing)
 from robossm_ros.sim.experts.scene import (MAX_OPENING, PALM_ABOVE_SITE, TIP_BELOW_SITE,
                                            ObjectShape, compartment_interior,
                                            container_floor, hand_collisions,
                                            live_center_bottom, object_shape, obstacle_points,
                                            path_top, region_box, site_parent)
+
+GRASP_Z_TOL = 0.006
+"""How close to grip height (m) the hand must be to close."""
+GRASP_XY_TOL = 0.012
+"""How far off the chosen grasp point sideways (m) the hand may be when it closes."""
 
 
 class PickPlace(PhaseExpert):
@@ -264,6 +269,17 @@ class PickPlace(PhaseExpert):
             c, _ = obj_now()
             return np.array([c[0] + grasp_off[0], c[1] + grasp_off[1], z_grasp]), rot_grasp
 
+        def at_grasp(p):
+            # close once at grip height, however exactly the hand is centred sideways (within
+            # GRASP_XY_TOL: the open fingers straddle the object anyway, and a hand that has got
+            # down to grip height cannot be off across the closing direction by more than the play
+            # between fingers and object). A closing decision that needs millimetre centring is one
+            # a policy that sees the object to ~1 cm can never take.
+            pos, rot = down(p)
+            e = pos - p["eef_pos"]
+            return (abs(e[2]) < GRASP_Z_TOL and np.linalg.norm(e[:2]) < GRASP_XY_TOL
+                    and np.linalg.norm(rotvec(rot @ p["eef_mat"].T)) < 0.08)
+
         def lift(p):
             return np.array([p["eef_pos"][0], p["eef_pos"][1], z_carry]), rot_grasp
 
@@ -308,7 +324,7 @@ class PickPlace(PhaseExpert):
         phases += [
             Phase("above", above, GRIPPER_OPEN, tol=0.012, speed=s, max_steps=120),
             *self.pause(0, 3),
-            Phase("descend", down, GRIPPER_OPEN, tol=0.006, speed=0.5 * s + 0.15, max_steps=80),
+            Phase("descend", down, GRIPPER_OPEN, speed=0.5 * s + 0.15, max_steps=80, until=at_grasp),
             Phase("close", None, GRIPPER_CLOSE, min_steps=int(rng.integers(10, 14)), max_steps=14,
                   until=lambda p: True),
             Phase("lift", lift, GRIPPER_CLOSE, tol=0.02, speed=s, max_steps=80),
