@@ -78,6 +78,11 @@ class TrainConfig:
              "position in its own output (the features then say which object is where); set = the positions "
              "of the objects a frame holds as an unordered set, matched to the outputs by least cost (the "
              "features say where objects are, not which)")
+    gripper_lead: int = option(0, range=(0, 20), metavar="STEPS",
+                               help="supervise the gripper command this many steps ahead of the recording, so that "
+                                    "the last open-handed approach steps say close too and the closing decision is "
+                                    "learned from where the hand is, not from fingers already moving (0 = as "
+                                    "recorded; labels only, the policy is unchanged)")
     feature_copies: int = option(4, range=(0, None), help="augmented feature copies per demo of a frozen-encoder run")
 
     def __post_init__(self):

@@ -54,6 +54,28 @@ class Augment:
         return np.clip(x + 0.5, 0, 255).astype(np.uint8)
 
 
+GRIPPER = 6  # the gripper command's index in an action
+
+
+def lead_gripper(actions: np.ndarray, lead: int) -> np.ndarray:
+    """``actions`` with the gripper command taken ``lead`` steps ahead (the last ``lead`` steps keep the
+    final command); the arm components are untouched.
+
+    A policy that sees its fingers learns "keep closing once the fingers move", never when to start: the
+    only step whose label says close while the fingers are still open is the expert's first close. With
+    the label led by a few steps, the last open-handed steps of the approach say close too, and the
+    decision has to come from where the hand is.
+    """
+    if lead <= 0 or len(actions) == 0:
+        return actions
+    out = np.array(actions, copy=True)
+    k = min(lead, len(actions) - 1)
+    if k:
+        out[:-k, GRIPPER] = actions[k:, GRIPPER]
+        out[-k:, GRIPPER] = actions[-1, GRIPPER]
+    return out
+
+
 class ICILDataset:
     """Deterministic prompt+query samples over a subset of a cache's episodes.
 
@@ -72,6 +94,7 @@ class ICILDataset:
             ``augment`` is set, the clean copy 0 otherwise.
         objects: samples also carry "object_pos" (T, n_objects, 3), every object's world position per
             frame (training-only ground truth for :mod:`robossm_ros.train.auxiliary`; the cache must have it).
+        gripper_lead: supervise the gripper command this many steps ahead (:func:`lead_gripper`); 0 = as recorded.
 
     Raises:
         ValueError: a query's task has fewer than ``prompt_demos`` other episodes.
@@ -80,11 +103,12 @@ class ICILDataset:
     def __init__(self, cache: DemoCache, episodes: list[int], prompt_demos: int,
                  query_episodes: list[int] | None = None, augment: Augment | None = None,
                  language: dict[str, np.ndarray] | None = None, seed: int = 0, features=None,
-                 objects: bool = False):
+                 objects: bool = False, gripper_lead: int = 0):
         if objects and cache.object_pos is None:
             raise ValueError(f"{cache.root}: no bag of this cache recorded object poses (/object_poses)")
         self.cache, self.prompt_demos, self.augment, self.objects = cache, prompt_demos, augment, objects
         self.language, self.seed, self.features = language, seed, features
+        self.gripper_lead = int(gripper_lead)
         self.by_task: dict[str, list[int]] = {}
         for i in episodes:
             self.by_task.setdefault(cache.episodes[i].task, []).append(i)
@@ -127,8 +151,9 @@ class ICILDataset:
             for key in CAMERAS:
                 frames = [self.augment(p[key], rng) if self.augment else np.array(p[key]) for p in parts]
                 sample[key] = np.concatenate(frames)
-        for key in ("proprio", "actions"):
-            sample[key] = np.concatenate([p[key] for p in parts]).astype(np.float32)
+        sample["proprio"] = np.concatenate([p["proprio"] for p in parts]).astype(np.float32)
+        sample["actions"] = np.concatenate([lead_gripper(p["actions"], self.gripper_lead) for p in parts]
+                                           ).astype(np.float32)
         # query_mask marks the query steps (validation reports query-only loss as well)
         sample["query_mask"] = np.concatenate([np.zeros(len(p["actions"]), bool) for p in parts[:-1]]
                                               + [np.ones(len(parts[-1]["actions"]), bool)])

@@ -183,10 +183,10 @@ class Trainer:
                                    cfg.aux_objects).to(self.device)
         self.train_set = ICILDataset(self.cache, self.train_eps, cfg.prompt_demos, augment=aug,
                                      language=language, seed=cfg.seed, features=self.features,
-                                     objects=self.aux is not None)
+                                     objects=self.aux is not None, gripper_lead=cfg.gripper_lead)
         self.val_set = (ICILDataset(self.cache, self.train_eps + self.val_eps, cfg.prompt_demos,
                                     query_episodes=self.val_eps, language=language, seed=cfg.seed + 1,
-                                    features=self.features)
+                                    features=self.features, gripper_lead=cfg.gripper_lead)
                         if self.val_eps else None)
         self.model = self.policy
         if self.world > 1:

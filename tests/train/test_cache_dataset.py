@@ -96,3 +96,31 @@ def test_collate_pads_and_masks(demo_bags, tmp_path):
     assert b["agentview"].shape == (2, T, 32, 32, 3)
     assert b["mask"].sum(1).tolist() == [len(ds[0]["actions"]), len(ds[5]["actions"])]
     assert b["actions"][~b["mask"]].abs().sum() == 0
+
+
+def test_lead_gripper_moves_only_the_gripper_command_earlier():
+    from robossm_ros.train.dataset import lead_gripper
+
+    a = np.zeros((8, 7))
+    a[:, :6] = np.arange(48).reshape(8, 6)
+    a[:, 6] = [-1, -1, -1, -1, 1, 1, 1, -1]  # close at step 4, open again at step 7
+    led = lead_gripper(a, 2)
+    np.testing.assert_array_equal(led[:, :6], a[:, :6])
+    np.testing.assert_array_equal(led[:, 6], [-1, -1, 1, 1, 1, -1, -1, -1])
+    np.testing.assert_array_equal(lead_gripper(a, 0), a)
+    np.testing.assert_array_equal(lead_gripper(a, 50)[:, 6], [-1] * 8)  # longer than the demo: its last command
+    np.testing.assert_array_equal(a[:, 6], [-1, -1, -1, -1, 1, 1, 1, -1])  # the input is not modified
+
+
+def test_samples_carry_the_led_gripper_labels(demo_bags, tmp_path):
+    from robossm_ros.train.dataset import lead_gripper
+
+    cache = build_cache([demo_bags], tmp_path / "c", 32, quiet=True)
+    eps = list(range(len(cache.episodes)))
+    plain, led = ICILDataset(cache, eps, prompt_demos=1, seed=3), ICILDataset(cache, eps, 1, seed=3, gripper_lead=3)
+    s, t = plain[2], led[2]
+    np.testing.assert_array_equal(s["actions"][:, :6], t["actions"][:, :6])
+    n_query = cache.episodes[led.queries[2]].length
+    expect = lead_gripper(cache.frames(led.queries[2])["actions"], 3)
+    np.testing.assert_allclose(t["actions"][-n_query:], expect.astype(np.float32))
+    assert (s["actions"][:, 6] != t["actions"][:, 6]).any()
