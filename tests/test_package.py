@@ -85,7 +85,8 @@ def test_installed_executables_resolve_like_ros2_run():
 
 def test_example_node_parameters_match_the_declared_ones():
     """config/policy_node.yaml documents exactly the parameters policy_node declares, with their defaults;
-    the control rate only in a comment, since its default is the wire contract's (one home: msg_specs)."""
+    the control rate and the proprio joint names only in a comment, since their defaults live elsewhere
+    (the wire contract, msg_specs; the checkpoint's names)."""
     from pathlib import Path
 
     import yaml
@@ -97,7 +98,7 @@ def test_example_node_parameters_match_the_declared_ones():
     example = yaml.safe_load(text)["policy_node"]["ros__parameters"]
     flat = {f"{k}.{sub}" if isinstance(v, dict) else k for k, v in example.items()
             for sub in (v if isinstance(v, dict) else [None])}
-    from_contract = {"control_rate_hz"}
+    from_contract = {"control_rate_hz", "proprio_joint_names"}
     declared = {p.name for p in parameters()}
     assert flat == declared - from_contract
     assert all(f"# {name} " in text for name in from_contract)
