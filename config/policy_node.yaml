@@ -49,7 +49,8 @@ policy_node:
     # The robot's joint name for each of the checkpoint's 9 proprio joints, in the checkpoint's order
     # (7 arm joints, then 2 gripper fingers); joints not listed are ignored. A name missing from the list
     # fails configure naming it; a joint_states message lacking a listed joint is dropped naming it.
-    # Read by configure. Not set here: the default is the checkpoint's own names (the simulator's
+    # Read by configure.
+    # proprio_joint_names is not set here: its default is the checkpoint's own names (the simulator's
     # robot0_joint1..7, robot0_finger_joint1..2). A Franka publishes other names; uncomment and edit:
     # proprio_joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5,
     #                       panda_joint6, panda_joint7, panda_finger_joint1, panda_finger_joint2]
