@@ -82,9 +82,16 @@ class PolicyInputs:
             qos = qos_profile_sensor_data if node.params(f"{cam}.reliability") == "best_effort" else RELIABLE_CAMERA
             subs.append(node.create_subscription(msg_type, self.topic[cam], lambda m, n=cam: self.on_image(n, m), qos))
         subs.append(node.create_subscription(JointState, c.joint_states_topic, self.on_joints, qos_profile_sensor_data))
-        subs.append(node.create_subscription(JointState, c.action_topic, self.on_action, qos_profile_sensor_data))
         subs.append(node.create_subscription(String, "episode", self.on_episode, LATCHED))
         return subs
+
+    def listen_to_actions(self):
+        """Subscribe to the action topic, for a live demonstration's actions; returns the subscription.
+
+        The node holds it only while recording: otherwise every action it publishes would come back to it,
+        one more callback per control step in the executor that waits for the next observation."""
+        return self._node.create_subscription(JointState, self.topic["action"], self.on_action,
+                                              qos_profile_sensor_data)
 
     def _drop(self, name: str, exc: Exception) -> None:
         node = self._node
@@ -116,7 +123,7 @@ class PolicyInputs:
     def on_action(self, msg: JointState) -> None:
         recorder = self._node.recorder
         if not recorder.active:
-            return  # our own actions, or someone else's: only a recording needs them
+            return  # a message still in flight when the recording ended
         try:
             action = convert.msg_to_action(msg, self.topic["action"])
         except ConversionError as exc:

@@ -102,6 +102,7 @@ class PolicyNode(LifecycleNode):
         self.control = ControlLoop(self, paused=lambda: self.recorder.active)
         self.inputs = PolicyInputs(self)
         self._handles: list = []  # (kind, handle) created by configure, destroyed by cleanup
+        self._action_sub = None  # the action topic's subscription, held while recording
         self._pub_diag = None
         self._diag_timer = None
         self.add_on_set_parameters_callback(self.params.on_set)
@@ -187,7 +188,7 @@ class PolicyNode(LifecycleNode):
             except Exception:  # noqa: BLE001 - freeing must go on
                 pass
         self._handles.clear()
-        self._pub_diag = self._diag_timer = None
+        self._pub_diag = self._diag_timer = self._action_sub = None
         gc.collect()
         if str(self.params("device")).startswith("cuda"):
             torch.cuda.empty_cache()
@@ -229,6 +230,9 @@ class PolicyNode(LifecycleNode):
         return response
 
     def _srv_start_recording(self, request, response):
+        if self._action_sub is None:  # actions are read only while recording (PolicyInputs.listen_to_actions)
+            self._action_sub = self.inputs.listen_to_actions()
+            self._handles.append(("sub", self._action_sub))
         self.recorder.start()
         response.success = True
         response.message = "recording: play a demo bag or teleoperate now, then call ~/stop_recording"
@@ -239,6 +243,7 @@ class PolicyNode(LifecycleNode):
         if not self.recorder.active:
             response.success, response.message = False, "not recording (call ~/start_recording first)"
             return response
+        self._stop_listening_to_actions()
         try:
             ep = self.recorder.stop()
             msg = self.control.prompt.add_live(ep)
@@ -250,6 +255,12 @@ class PolicyNode(LifecycleNode):
         self.prompt_changed(msg)
         response.success, response.message = True, f"added a live demo of {len(ep)} steps; prompt {msg}"
         return response
+
+    def _stop_listening_to_actions(self) -> None:
+        sub, self._action_sub = self._action_sub, None
+        if sub is not None:
+            self._handles = [(k, h) for k, h in self._handles if h is not sub]
+            self.destroy_subscription(sub)
 
     def _srv_clear_prompt(self, request, response):
         res = self.params.clear_prompt()

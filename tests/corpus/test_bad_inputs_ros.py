@@ -355,6 +355,8 @@ def test_bad_inputs_to_running_policy_nodes(ros_install, prompt_bags, tmp_path):
             # record_max_steps reaches the recorder
             assert L.set_params({"record_max_steps": 3}).successful
             assert t.call(Trigger, "/lang/policy_node/start_recording").success
+            # the node reads the action topic only while recording: its subscription joins this test's own
+            assert _wait(lambda: L.action_pub.get_subscription_count() >= 2, 10)
             base = time.time_ns()
             for k in range(6):
                 s = base + k * 50_000_000

@@ -211,8 +211,15 @@ def test_policy_node_end_to_end(ros_install, tiny_checkpoint, prompt_bags, tmp_p
                 time.sleep(0.05)
             wait_for(lambda: len(answered(fresh)) >= 3, 10, "actions after activating again")
 
-            # live recording: a demo bag played onto the topics becomes a prompt demo
+            # live recording: a demo bag played onto the topics becomes a prompt demo; the node reads the
+            # action topic only meanwhile (otherwise its own actions would come back to it every step)
+            def reads_actions():
+                return any(i.node_name == "policy_node" for i in t.node.get_subscriptions_info_by_topic(
+                    f"/{c.action_topic}"))
+
+            assert not reads_actions()
             assert t.call(Trigger, "/policy_node/start_recording").success
+            wait_for(reads_actions, 10, "the node's action subscription while recording")
             res = subprocess.run([str(resolve_executable("robossm", launch.env)), "bags", "play", str(bag_b),
                                   "--wait-timeout", "30"], env=launch.env, capture_output=True, text=True, timeout=120)
             assert res.returncode == 0, res.stderr
@@ -220,6 +227,7 @@ def test_policy_node_end_to_end(ros_install, tiny_checkpoint, prompt_bags, tmp_p
             r = t.call(Trigger, "/policy_node/stop_recording", timeout_s=60)
             n_b = len(read_episode(bag_b))
             assert r.success and f"live demo of {n_b} steps" in r.message, r.message
+            wait_for(lambda: not reads_actions(), 10, "no action subscription after the recording")
             wait_for(lambda: _diag(diags).get("prompt_demos") == "2", 10, "prompt_demos 2")
             assert _diag(diags)["prompt_steps"] == str(len(ep) + n_b)
 
