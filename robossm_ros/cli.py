@@ -20,6 +20,8 @@ GROUPS = {
     "bags": ("robossm_ros.data.cli", "inspect and play demonstration bags"),
     "train": ("robossm_ros.train.cli", "train a RoboSSM / ICRT / MTL policy on demo bags"),
     "eval": ("robossm_ros.eval.cli", "evaluate a policy in LIBERO on unseen tasks"),
+    "dagger": ("robossm_ros.eval.dagger", "roll a policy out in training scenes, the expert labelling every "
+                                          "step (DAgger bags: training queries)"),
 }
 # groups that take ways of their own from the ROS side: group -> modules exposing WAY (eval's Way)
 ROS_WAYS = {"eval": ("robossm_ros.ros.eval_over_ros",)}

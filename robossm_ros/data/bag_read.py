@@ -236,7 +236,8 @@ def bag_render_detail(path: str | Path) -> str:
     return render_detail_of(_load_metadata(loc) if loc.is_dir() else None)
 
 
-def _with_metadata(info: EpisodeInfo, meta: dict | None) -> EpisodeInfo:
+def info_with_metadata(info: EpisodeInfo, meta: dict | None) -> EpisodeInfo:
+    """``info`` with what the bag's metadata.yaml records of it (the renderer, how it was made)."""
     return replace(info, render_detail=render_detail_of(meta), generation=generation_of(meta))
 
 
@@ -291,7 +292,7 @@ def read_episode(path: str | Path, topics: TopicMap | None = None, info: Episode
                  joint_pos=np.ascontiguousarray(proprio[:, :JOINT_DIM]),
                  gripper=np.ascontiguousarray(proprio[:, JOINT_DIM:]),
                  actions=actions[idx["action"]], stamps_ns=stamps.astype(np.int64),
-                 info=info if info is not None else _with_metadata(_decode_info(streams) or EpisodeInfo(), meta),
+                 info=info if info is not None else info_with_metadata(_decode_info(streams) or EpisodeInfo(), meta),
                  object_poses=_decode_object_poses(streams, loc, stamps.astype(np.int64), pairing))
     try:
         return ep.validate(source=str(loc))

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from robossm_ros.data.bag_messages import bag_location, open_reader, read_messages
-from robossm_ros.data.bag_read import info_from_msg
+from robossm_ros.data.bag_read import info_from_msg, info_with_metadata
 from robossm_ros.data.contract import TopicMap, load_contract
 from robossm_ros.data.episode import EpisodeInfo
 
@@ -51,7 +51,7 @@ def summarize_bag(path: str | Path, topics: TopicMap | None = None) -> BagSummar
         if info_conns:
             for _, _, msg in read_messages(reader, loc, meta, {"demo_info": info_conns}, decode=True,
                                            check=False, what="the demo_info message"):
-                info = info_from_msg(msg)
+                info = info_with_metadata(info_from_msg(msg), meta)
                 break  # the first one (latched, written once); the rest of the bag stays unread
         files = [p for p in (loc.iterdir() if loc.is_dir() else [loc]) if p.is_file()]
         storage = "mcap" if any(p.suffix == ".mcap" for p in files) else "sqlite3"

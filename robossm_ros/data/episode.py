@@ -62,6 +62,12 @@ class EpisodeInfo:
     render_detail: str = ""  # the simulator renderer that made the images (full, fast); "" = not recorded
     generation: dict = field(default_factory=dict)  # how a generated demo was made (expert seed, action noise, ...)
 
+    @property
+    def demonstration(self) -> bool:
+        """Whether this episode may be shown as a prompt: the task done, not a policy's rollout labelled
+        after the fact (a DAgger bag, ``generation["dagger"]``: a training query only)."""
+        return bool(self.success) and "dagger" not in self.generation
+
 
 @dataclass
 class ObjectPoses:

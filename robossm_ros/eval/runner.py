@@ -35,11 +35,14 @@ ROUND = 5  # episodes per point per round of the job order (see evaluate)
 
 
 def bags_by_task(bag_root: str | Path) -> dict[str, tuple[list[Path], dict[Path, int]]]:
-    """Every bag under ``bag_root`` by task (:func:`robossm_ros.data.bag_discovery.bag_task`): the task's
-    bags (sorted) and the init state each came from (-1 when unknown). One pass over the bags."""
+    """Every demonstration bag under ``bag_root`` by task (:func:`robossm_ros.data.bag_discovery.bag_task`):
+    the task's bags (sorted) and the init state each came from (-1 when unknown). One pass over the bags;
+    a bag that is no demonstration (``EpisodeInfo.demonstration``: a DAgger rollout) is never a prompt."""
     out: dict[str, tuple[list[Path], dict[Path, int]]] = {}
     for bag in find_bags(bag_root):
         info = summarize_bag(bag).info
+        if info is not None and not info.demonstration:
+            continue
         name = bag_task(bag, info)
         pool, init_of = out.setdefault(name, ([], {}))
         pool.append(bag)

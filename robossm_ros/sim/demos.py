@@ -184,17 +184,10 @@ def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str,
     env.set_rendering(True)
     obs = env.reset(init_state_index)
     T = len(actions)
-    frames = {k: [] for k in ("agentview", "wrist", "joint_pos", "gripper")}
-    object_names = tuple(sorted(env.privileged()["objects"]))
-    poses = np.empty((T, len(object_names), 7), dtype=np.float64)  # (T, n_objects, xyz + quat xyzw)
+    recorder = StepRecorder(env)
     success = False
     for t in range(T):
-        for k in frames:
-            frames[k].append(obs[k])
-        objects = env.privileged()["objects"]
-        for i, name in enumerate(object_names):
-            poses[t, i, :3] = objects[name]["pos"]
-            poses[t, i, 3:] = _mat_to_quat_xyzw(objects[name]["mat"])
+        recorder.add(obs)
         obs, _, success = env.step(actions[t])
         if success and t < T - 1:
             raise ReplayMismatch(f"{env.task_name} init {init_state_index}: replay succeeded at "
@@ -202,18 +195,56 @@ def record_replay(env, actions: np.ndarray, init_state_index: int, suite: str,
     if not success:
         raise ReplayMismatch(f"{env.task_name} init {init_state_index}: replay of {T} actions "
                              f"did not reach success")
-    return Episode(
-        agentview=np.stack(frames["agentview"]), wrist=np.stack(frames["wrist"]),
-        joint_pos=np.stack(frames["joint_pos"]).astype(np.float64),
-        gripper=np.stack(frames["gripper"]).astype(np.float64),
-        actions=np.asarray(actions if labels is None else labels, dtype=np.float64),
-        stamps_ns=np.arange(T, dtype=np.int64) * load_contract().period_ns,
-        info=EpisodeInfo(suite=suite, task=env.task_name, language=env.language,
-                         init_state_index=int(init_state_index), success=True,
-                         render_detail=env.render_detail if env.cameras else "",
-                         generation=dict(generation or {})),
-        object_poses=ObjectPoses(object_names, poses),
-    ).validate(source=f"{suite}/{env.task_name}/demo_{init_state_index:03d}")
+    return recorder.episode(actions if labels is None else labels, suite, init_state_index, success=True,
+                            generation=generation)
+
+
+class StepRecorder:
+    """Collects what a bag holds of one episode as it runs: the observation before every action (both
+    cameras, proprio) and every object's and fixture's world pose (sorted names; training-only ground
+    truth, never a policy input).
+
+    Args:
+        env: a LiberoEnv with cameras on.
+    """
+
+    def __init__(self, env):
+        self.env = env
+        self.frames: dict[str, list] = {k: [] for k in ("agentview", "wrist", "joint_pos", "gripper")}
+        self.object_names = tuple(sorted(env.privileged()["objects"]))
+        self.poses: list[np.ndarray] = []
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def add(self, obs: dict) -> None:
+        """Record the observation ``obs`` (the env's current state) before its action."""
+        for k in self.frames:
+            self.frames[k].append(obs[k])
+        objects = self.env.privileged()["objects"]
+        pose = np.empty((len(self.object_names), 7), dtype=np.float64)  # xyz + quat xyzw per object
+        for i, name in enumerate(self.object_names):
+            pose[i, :3] = objects[name]["pos"]
+            pose[i, 3:] = _mat_to_quat_xyzw(objects[name]["mat"])
+        self.poses.append(pose)
+
+    def episode(self, actions: np.ndarray, suite: str, init_state_index: int, success: bool,
+                generation: dict | None = None) -> Episode:
+        """The Episode of the recorded steps with ``actions`` (one per step) as its labels."""
+        env, f = self.env, self.frames
+        T = len(self)
+        return Episode(
+            agentview=np.stack(f["agentview"]), wrist=np.stack(f["wrist"]),
+            joint_pos=np.stack(f["joint_pos"]).astype(np.float64),
+            gripper=np.stack(f["gripper"]).astype(np.float64),
+            actions=np.asarray(actions, dtype=np.float64).reshape(T, -1),
+            stamps_ns=np.arange(T, dtype=np.int64) * load_contract().period_ns,
+            info=EpisodeInfo(suite=suite, task=env.task_name, language=env.language,
+                             init_state_index=int(init_state_index), success=bool(success),
+                             render_detail=env.render_detail if env.cameras else "",
+                             generation=dict(generation or {})),
+            object_poses=ObjectPoses(self.object_names, np.stack(self.poses)),
+        ).validate(source=f"{suite}/{env.task_name}/demo_{init_state_index:03d}")
 
 
 # ----------------------------------------------------------------------------- worker side

@@ -27,7 +27,7 @@ from robossm_ros.data.contract import load_contract
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.episode import ACTION_DIM, PROPRIO_DIM, Episode, EpisodeInfo
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 ARRAYS = ("agentview", "wrist", "proprio", "actions")
 
 
@@ -42,6 +42,9 @@ class CachedEpisode:
     language: str
     init_state_index: int
     bag: str
+    prompt: bool = True
+    """May serve as a prompt demonstration: a successful demonstration, not a policy's rollout (a DAgger
+    bag, :mod:`robossm_ros.eval.dagger`), which is a training query only."""
 
 
 def fingerprint(bags: list[Path], image_size: int) -> str:
@@ -89,9 +92,10 @@ class DemoCache:
     def tasks(self) -> list[str]:
         return sorted({e.task for e in self.episodes})
 
-    def episodes_of(self, task: str) -> list[int]:
-        """Indices into ``self.episodes`` of one task, in bag order."""
-        return [i for i, e in enumerate(self.episodes) if e.task == task]
+    def episodes_of(self, task: str, prompt: bool | None = None) -> list[int]:
+        """Indices into ``self.episodes`` of one task, in bag order (``prompt``: only those that may, or
+        may not, serve as prompt demonstrations)."""
+        return [i for i, e in enumerate(self.episodes) if e.task == task and prompt in (None, e.prompt)]
 
     def frames(self, i: int) -> dict[str, np.ndarray]:
         """Arrays of episode ``i`` (views into the memory map; copy before writing)."""
@@ -164,7 +168,8 @@ def build_cache(bag_roots: list[str | Path], cache_dir: str | Path, image_size: 
                          (ep.object_poses.names, ep.object_poses.poses[:, :, :3].astype(np.float32)))
             i = ep.info
             episodes.append(CachedEpisode(frames, len(ep), i.suite, bag_task(bag, i), i.language,
-                                          i.init_state_index, str(bag)))
+                                          i.init_state_index, str(bag),
+                                          prompt=i.demonstration))
             frames += len(ep)
     finally:
         for f in files.values():

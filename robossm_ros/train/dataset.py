@@ -84,7 +84,8 @@ class ICILDataset:
         episodes: cache episode indices this dataset may use (e.g. the training split).
         prompt_demos: N_train, the number of prompt demonstrations before the query.
         query_episodes: episodes that serve as queries (default: all of ``episodes``); prompts are
-            drawn from ``episodes`` of the same task, never the query itself.
+            drawn from ``episodes`` of the same task that may be prompts (``CachedEpisode.prompt``: not a
+            DAgger rollout), never the query itself.
         augment: augmentation, or None (validation).
         language: task -> (384,) embedding for the language-conditioned variants, or None.
         seed: base seed.
@@ -109,9 +110,10 @@ class ICILDataset:
         self.cache, self.prompt_demos, self.augment, self.objects = cache, prompt_demos, augment, objects
         self.language, self.seed, self.features = language, seed, features
         self.gripper_lead = int(gripper_lead)
-        self.by_task: dict[str, list[int]] = {}
+        self.by_task: dict[str, list[int]] = {}  # the prompt pool: demonstrations, never policy rollouts
         for i in episodes:
-            self.by_task.setdefault(cache.episodes[i].task, []).append(i)
+            if cache.episodes[i].prompt:
+                self.by_task.setdefault(cache.episodes[i].task, []).append(i)
         self.queries = list(episodes if query_episodes is None else query_episodes)
         for q in self.queries:
             task = cache.episodes[q].task

@@ -48,15 +48,16 @@ def _dist():
 
 
 def split_episodes(cache, tasks: list[str], val_demos: int) -> tuple[list[int], list[int]]:
-    """Per training task, the last ``val_demos`` episodes (bag order) are validation queries."""
+    """Per training task, the last ``val_demos`` demonstrations (bag order) are validation queries; the
+    task's policy rollouts (DAgger bags, never prompts) are all training queries."""
     train, val = [], []
     for task in tasks:
-        eps = cache.episodes_of(task)
+        eps = cache.episodes_of(task, prompt=True)
         if not eps:
             raise ValueError(f"training task {task!r} has no demonstrations in the cache "
                              f"(tasks there: {cache.tasks})")
         n_val = min(val_demos, max(0, len(eps) - 2))
-        train += eps[:len(eps) - n_val]
+        train += eps[:len(eps) - n_val] + cache.episodes_of(task, prompt=False)
         val += eps[len(eps) - n_val:]
     return train, val
 

@@ -124,3 +124,34 @@ def test_samples_carry_the_led_gripper_labels(demo_bags, tmp_path):
     expect = lead_gripper(cache.frames(led.queries[2])["actions"], 3)
     np.testing.assert_allclose(t["actions"][-n_query:], expect.astype(np.float32))
     assert (s["actions"][:, 6] != t["actions"][:, 6]).any()
+
+
+def test_policy_rollouts_are_training_queries_never_prompts(demo_bags, tmp_path):
+    """A DAgger bag (a policy's rollout labelled by the expert) is a query only: no sample's prompt holds it,
+    the validation split never takes it, and an unsuccessful one is no demonstration either."""
+    import dataclasses
+    import shutil
+
+    from robossm_ros.data.bag_write import write_episode
+    from robossm_ros.data.cli import synthetic_episode
+    from robossm_ros.train.trainer import split_episodes
+
+    bags = tmp_path / "bags"
+    shutil.copytree(demo_bags, bags)
+    for d, success in ((1500, False), (1501, True)):
+        ep = synthetic_episode(steps=60, image_size=32, seed=d, noise=0)
+        ep.info = dataclasses.replace(ep.info, suite="synthetic", task="task_1", init_state_index=d,
+                                      success=success, generation={"dagger": {"beta": 0.0}})
+        write_episode(bags / "task_1" / f"demo_{d}", ep)
+    cache = build_cache([bags], tmp_path / "c", 32, quiet=True)
+    rollouts = [i for i, e in enumerate(cache.episodes) if not e.prompt]
+    assert sorted(cache.episodes[i].init_state_index for i in rollouts) == [1500, 1501]
+    assert cache.episodes_of("task_1", prompt=False) == rollouts
+    train, val = split_episodes(cache, cache.tasks, val_demos=1)
+    assert set(rollouts) <= set(train) and not set(rollouts) & set(val)
+    ds = ICILDataset(cache, train, prompt_demos=2, seed=0)
+    for k in range(len(ds)):
+        # every prompt is two of the task's demonstrations (16-25 steps each), never a 60-step rollout
+        assert int((~ds[k]["query_mask"]).sum()) <= 2 * 25
+    assert {ds.queries[k] for k in range(len(ds))} >= set(rollouts)
+    assert all(cache.episodes[i].prompt for pool in ds.by_task.values() for i in pool)
