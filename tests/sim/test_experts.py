@@ -131,6 +131,28 @@ def test_expert_solves_a_libero_object_task(object_env):
 
 
 @pytest.mark.sim
+def test_a_hand_that_never_closes_is_told_to_close_then_to_try_again(object_env):
+    """When a policy drives (robossm dagger) and keeps the gripper open at the grasp pose, the expert's label
+    stays "close" for CLOSE_WAIT steps, then it backs off upwards, open, and approaches again."""
+    expert = expert_for(object_env)(object_env, np.random.default_rng(0))
+    obs = object_env.reset(0)
+    labels = []
+    for _ in range(object_env.max_steps):
+        a = expert.act(obs)
+        labels.append(a)
+        executed = a.copy()
+        executed[6] = base.GRIPPER_OPEN  # the gripper never closes
+        obs, _, _ = object_env.step(executed)
+        if expert.attempts > 1:
+            break
+    g = np.array([a[6] for a in labels])
+    first = int(np.argmax(g > 0))
+    run = int(np.argmax(g[first:] < 0))
+    assert g[first] > 0 and run == pick_place.CLOSE_WAIT
+    assert labels[first + run][2] > 0 and expert.attempts == 2  # up and open, then a new approach
+
+
+@pytest.mark.sim
 def test_book_goes_square_into_the_narrow_right_compartment():
     """The 11 cm book nearly fills the caddy's right compartment (12.5 x 12.9 cm between the
     walls): the tight placement finds the walls, centres the book between them and lowers it

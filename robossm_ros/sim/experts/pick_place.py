@@ -23,6 +23,11 @@ GRASP_Z_TOL = 0.006
 """How close to grip height (m) the hand must be to close."""
 GRASP_XY_TOL = 0.012
 """How far off the chosen grasp point sideways (m) the hand may be when it closes."""
+CLOSE_WAIT = 40
+"""Steps the close phase waits for the fingers to shut before giving the grasp up (the expert's own close
+shuts them within its first 10-13 steps; a policy that drives may not close at all)."""
+FINGERS_OPEN_GAP = 0.08
+"""Gap (m, left minus right finger target) of the fully open Panda gripper."""
 
 
 class PickPlace(PhaseExpert):
@@ -325,8 +330,10 @@ class PickPlace(PhaseExpert):
             Phase("above", above, GRIPPER_OPEN, tol=0.012, speed=s, max_steps=120),
             *self.pause(0, 3),
             Phase("descend", down, GRIPPER_OPEN, speed=0.5 * s + 0.15, max_steps=80, until=at_grasp),
-            Phase("close", None, GRIPPER_CLOSE, min_steps=int(rng.integers(10, 14)), max_steps=14,
-                  until=lambda p: True),
+            # the fingers shut within the first few of these steps when the expert drives; when a policy
+            # drives (robossm dagger) and does not close, the label stays "close here" a while longer
+            Phase("close", None, GRIPPER_CLOSE, min_steps=int(rng.integers(10, 14)), max_steps=CLOSE_WAIT,
+                  until=lambda p: self.fingers_shut()),
             Phase("lift", lift, GRIPPER_CLOSE, tol=0.02, speed=s, max_steps=80),
             Phase("carry", carry, GRIPPER_CLOSE, tol=0.012, speed=s, max_steps=150),
             *self.pause(0, 3, GRIPPER_CLOSE),
@@ -342,6 +349,14 @@ class PickPlace(PhaseExpert):
         ]
         return phases
 
+    def fingers_shut(self) -> bool:
+        """The executed gripper commands have shut the fingers at least half way: their actuators' target
+        gap (robosuite moves it 1 cm per closing step; the expert's own close gets there in 4 steps),
+        whatever the fingers met on the way."""
+        robot = self.env.raw.robots[0]
+        target = self.env.sim.data.ctrl[robot._ref_joint_gripper_actuator_indexes]
+        return float(target[0] - target[1]) < 0.5 * FINGERS_OPEN_GAP
+
     def held(self) -> bool:
         """The object rose with the hand and the fingers are not shut on nothing."""
         _, bottom = live_center_bottom(self.env, self.obj, self.shape)
@@ -349,7 +364,10 @@ class PickPlace(PhaseExpert):
         return bottom > self.shape.bottom + 0.02 and abs(fingers[0] - fingers[1]) > 0.003
 
     def on_phase_end(self, phase: Phase, priv: dict) -> None:
-        if phase.name in ("lift", "carry") and not self.held():
+        if phase.name == "close" and not self.fingers_shut():
+            # a policy at the grasp pose that never closed (robossm dagger): back off and approach again
+            self.queue = [Phase("backoff", offset_from_start([0, 0, 0.06]), GRIPPER_OPEN, tol=0.015, max_steps=25)]
+        elif phase.name in ("lift", "carry") and not self.held():
             # missed or dropped: open, back off upwards, plan again from the current state
             self.queue = [Phase("reopen", None, GRIPPER_OPEN, min_steps=6, max_steps=6,
                                 until=lambda p: True),
