@@ -82,7 +82,8 @@ class TrainConfig:
                                help="supervise the gripper command this many steps ahead of the recording, so that "
                                     "the last open-handed approach steps say close too and the closing decision is "
                                     "learned from where the hand is, not from fingers already moving (0 = as "
-                                    "recorded; labels only, the policy is unchanged)")
+                                    "recorded; labels only, the policy is unchanged; DAgger rollouts keep the "
+                                    "expert's label of each state)")
     feature_copies: int = option(4, range=(0, None), help="augmented feature copies per demo of a frozen-encoder run")
 
     def __post_init__(self):

@@ -95,7 +95,8 @@ class ICILDataset:
             ``augment`` is set, the clean copy 0 otherwise.
         objects: samples also carry "object_pos" (T, n_objects, 3), every object's world position per
             frame (training-only ground truth for :mod:`robossm_ros.train.auxiliary`; the cache must have it).
-        gripper_lead: supervise the gripper command this many steps ahead (:func:`lead_gripper`); 0 = as recorded.
+        gripper_lead: supervise the demonstrations' gripper command this many steps ahead (:func:`lead_gripper`;
+            policy rollouts keep their labels); 0 = as recorded.
 
     Raises:
         ValueError: a query's task has fewer than ``prompt_demos`` other episodes.
@@ -154,7 +155,9 @@ class ICILDataset:
                 frames = [self.augment(p[key], rng) if self.augment else np.array(p[key]) for p in parts]
                 sample[key] = np.concatenate(frames)
         sample["proprio"] = np.concatenate([p["proprio"] for p in parts]).astype(np.float32)
-        sample["actions"] = np.concatenate([lead_gripper(p["actions"], self.gripper_lead) for p in parts]
+        # the lead applies to demonstrations: a DAgger rollout's label is already the expert's for that state
+        leads = [self.gripper_lead if self.cache.episodes[i].prompt else 0 for i in episodes]
+        sample["actions"] = np.concatenate([lead_gripper(p["actions"], k) for p, k in zip(parts, leads)]
                                            ).astype(np.float32)
         # query_mask marks the query steps (validation reports query-only loss as well)
         sample["query_mask"] = np.concatenate([np.zeros(len(p["actions"]), bool) for p in parts[:-1]]

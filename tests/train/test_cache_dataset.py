@@ -155,3 +155,11 @@ def test_policy_rollouts_are_training_queries_never_prompts(demo_bags, tmp_path)
         assert int((~ds[k]["query_mask"]).sum()) <= 2 * 25
     assert {ds.queries[k] for k in range(len(ds))} >= set(rollouts)
     assert all(cache.episodes[i].prompt for pool in ds.by_task.values() for i in pool)
+    # --gripper-lead moves the demonstrations' gripper labels; a rollout keeps the expert's label of each state
+    from robossm_ros.train.dataset import lead_gripper
+
+    led = ICILDataset(cache, train, prompt_demos=2, seed=0, gripper_lead=3)
+    for k, q in enumerate(led.queries):
+        n, recorded = cache.episodes[q].length, np.asarray(cache.frames(q)["actions"])
+        want = recorded if q in rollouts else lead_gripper(recorded, 3)
+        np.testing.assert_array_equal(led[k]["actions"][-n:], want.astype(np.float32))
