@@ -13,7 +13,8 @@ prompt must show the task done (:attr:`robossm_ros.train.cache.CachedEpisode.pro
 
 Per rollout (a task, a sampled scene): the policy is prefilled with ``prompt_demos`` of the task's bags under
 ``--bags`` (drawn per rollout), an expert is started on the same scene, and each step the simulator executes
-the policy's action (or, with probability ``beta``, the expert's: the classic mixture), through the episode
+the policy's action (or, with probability ``beta``, the expert's: the classic mixture; or, during a
+``--freeze``, none: the arm held still, the hand open), through the episode
 runner evaluation uses (:class:`robossm_ros.sim.episode_runner.EpisodeRunner`). The bag records the
 observations and the expert's labels; its metadata (``generation["dagger"]``) names the checkpoint digest,
 the prompt, beta and the outcome. A rollout ends at LIBERO's success, the step limit, or when the expert
@@ -49,6 +50,8 @@ from robossm_ros.workers import die_with_parent
 
 DAGGER_SCENE_BASE = SAMPLED_SCENE_BASE + 500
 """First scene index of the rollouts: sampled scenes past any demonstration's (1000 + a few dozen)."""
+FREEZE_START = (10, 45)
+"""Where a ``--freeze`` may start (steps, inclusive): during the approach, before the demonstrations' usual close."""
 
 
 @dataclass
@@ -67,8 +70,12 @@ class DaggerConfig:
     beta: float = option(0.0, range=(0.0, 1.0),
                          help="probability, per step, that the simulator executes the expert's action instead "
                               "of the policy's (0: the policy drives throughout)")
-    seed: int = option(0, help="randomness of the prompt draw, the expert and the mixture (per rollout: seed, "
-                               "task, scene)")
+    freeze: int = option(0, range=(0, 200), metavar="STEPS",
+                         help="once per rollout, hold the arm still with the hand open for 5..STEPS steps, from a "
+                              f"random step in {list(FREEZE_START)}: the expert's labels keep saying where to go, so "
+                              "the close is learnt from where the hand is, not from the step count (0: off)")
+    seed: int = option(0, help="randomness of the prompt draw, the expert, the freeze and the mixture (per "
+                               "rollout: seed, task, scene)")
     workers: int = option(1, range=(1, None), help="simulator processes (one env and policy each)")
     threads: int = option(1, range=(1, None), help="torch threads per worker")
     max_steps: int | None = option(None, range=(1, None), help="rollout length limit (default: the suite's)")
@@ -93,6 +100,7 @@ def rollout(cfg: DaggerConfig, task: str, scene: int, prompt_bags: list[str]) ->
         {"task", "scene", "steps", "success", "expert_gave_up", "executed_expert", "seconds", "bag"}.
     """
     from robossm_ros.sim.experts import expert_for  # deferred: the experts import mujoco
+    from robossm_ros.sim.experts.base import GRIPPER_OPEN  # deferred: as above
 
     t0 = time.perf_counter()
     image_size = checkpoint_image_size(cfg.checkpoint)
@@ -100,6 +108,11 @@ def rollout(cfg: DaggerConfig, task: str, scene: int, prompt_bags: list[str]) ->
     env = _runner._env(cfg.suite, task, image_size, cfg.max_steps, cfg.render_detail)
     state = prompt_state(policy, [read_episode(b) for b in prompt_bags])
     rng = attempt_rng(cfg.seed, task, scene, stream="dagger")
+    frozen = range(0)
+    if cfg.freeze:
+        start = int(rng.integers(FREEZE_START[0], FREEZE_START[1] + 1))
+        frozen = range(start, start + int(rng.integers(min(5, cfg.freeze), cfg.freeze + 1)))
+    hold = np.array([0, 0, 0, 0, 0, 0, GRIPPER_OPEN], float)
     expert = expert_for(env)(env, attempt_rng(cfg.seed, task, scene))
     episode = EpisodeRunner(env, cfg.suite)
     obs = episode.start(scene)
@@ -112,16 +125,19 @@ def rollout(cfg: DaggerConfig, task: str, scene: int, prompt_bags: list[str]) ->
         recorder.add(obs)
         labels.append(label)
         action, state = policy.step(policy_obs(obs), state)
-        if cfg.beta and rng.random() < cfg.beta:
+        if episode.steps in frozen:
+            action = hold
+        elif cfg.beta and rng.random() < cfg.beta:
             action, from_expert = label, from_expert + 1
         obs, _ = episode.step(clip_action(action))
     outcome = {"task": task, "scene": int(scene), "steps": len(labels), "success": bool(episode.success),
-               "expert_gave_up": bool(expert.done), "executed_expert": from_expert}
+               "expert_gave_up": bool(expert.done), "executed_expert": from_expert,
+               "frozen": [frozen.start, frozen.stop] if len(frozen) else []}
     if labels:
         generation = {"dagger": {"checkpoint_sha256": checkpoint_digest(cfg.checkpoint)[:16],
                                  "checkpoint": cfg.checkpoint, "prompt_bags": [Path(b).name for b in prompt_bags],
                                  "beta": cfg.beta, "seed": cfg.seed, **{k: outcome[k] for k in (
-                                     "success", "expert_gave_up", "executed_expert")}}}
+                                     "success", "expert_gave_up", "executed_expert", "frozen")}}}
         ep = recorder.episode(np.stack(labels), cfg.suite, scene, success=episode.success, generation=generation)
         path = demo_path(cfg.out, cfg.suite, task, scene)
         try:
@@ -181,8 +197,12 @@ def run(cfg: DaggerConfig, quiet: bool = False) -> list[dict]:
 
     if cfg.workers <= 1 or len(jobs) <= 1:
         torch.set_num_threads(cfg.threads)
-        for j in jobs:
-            report(rollout(*j))
+        try:
+            for j in jobs:
+                report(rollout(*j))
+        finally:  # in-process: free the simulator now, not in an interpreter-exit destructor
+            for key in [k for k in _runner._W if k[0] == "env"]:
+                _runner._W.pop(key).close()
         return out
     os.environ.setdefault("MUJOCO_GL", "egl")
     with mp.get_context("spawn").Pool(cfg.workers, initializer=_init, initargs=(cfg.threads, os.getpid())) as pool:

@@ -65,3 +65,21 @@ def test_too_few_prompt_bags_and_bad_settings_are_named(tmp_path):
         DaggerConfig(checkpoint=str(ckpt), bags=bags, suite="libero_object", out=tmp_path / "d", beta=1.5)
     with pytest.raises(ValueError, match="not in suite"):
         DaggerConfig(checkpoint=str(ckpt), bags=bags, suite="libero_object", out=tmp_path / "d", tasks=["nope"])
+
+
+def test_a_freeze_holds_the_arm_while_the_expert_keeps_labelling(tmp_path):
+    from robossm_ros.eval.dagger import FREEZE_START, DaggerConfig, run
+
+    bags, ckpt = _prompts_and_checkpoint(tmp_path)
+    cfg = DaggerConfig(checkpoint=str(ckpt), bags=bags, suite="libero_object", out=tmp_path / "dagger",
+                       per_task=1, tasks=[TASK], prompt_demos=2, max_steps=70, freeze=12)
+    (row,) = run(cfg, quiet=True)
+    start, stop = row["frozen"]
+    assert FREEZE_START[0] <= start <= FREEZE_START[1] and 5 <= stop - start <= 12
+    ep = read_episode(row["bag"])
+    assert ep.info.generation["dagger"]["frozen"] == [start, stop] and len(ep) == 70
+    moved = np.abs(np.diff(ep.joint_pos, axis=0)).sum(axis=1)  # step t -> t+1 is the action of step t
+    held, free = moved[start + 1:stop], np.concatenate([moved[1:start], moved[stop + 1:]])
+    # the arm slows to a stop (OSC brakes over a few steps), then moves again once the policy has it back
+    assert np.all(np.diff(held) < 0) and held[-1] < 0.35 * free.mean(), (held, free)
+    assert np.abs(np.diff(ep.actions[start:stop, :3], axis=0)).max() < 0.5  # the labels go on, smoothly
