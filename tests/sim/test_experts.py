@@ -153,6 +153,23 @@ def test_a_hand_that_never_closes_is_told_to_close_then_to_try_again(object_env)
 
 
 @pytest.mark.sim
+def test_an_object_already_in_the_hand_is_carried_not_let_go(object_env):
+    """An expert that starts (or is still approaching) when the object is already held - a policy made the
+    grasp (robossm dagger) - goes on from the lift: its labels keep the gripper closed."""
+    expert = expert_for(object_env)(object_env, np.random.default_rng(0))
+    obs = object_env.reset(0)
+    while not (expert.current is not None and expert.current.name == "carry"):
+        obs, _, _ = object_env.step(expert.act(obs))
+    fresh = expert_for(object_env)(object_env, np.random.default_rng(1))
+    labels = [fresh.act(obs)]
+    assert fresh.current.name in ("lift", "carry")
+    for _ in range(20):
+        obs, _, _ = object_env.step(labels[-1])
+        labels.append(fresh.act(obs))
+    assert all(a[6] == base.GRIPPER_CLOSE for a in labels) and fresh.held()
+
+
+@pytest.mark.sim
 def test_book_goes_square_into_the_narrow_right_compartment():
     """The 11 cm book nearly fills the caddy's right compartment (12.5 x 12.9 cm between the
     walls): the tight placement finds the walls, centres the book between them and lowers it

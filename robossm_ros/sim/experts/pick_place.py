@@ -54,6 +54,9 @@ class PickPlace(PhaseExpert):
         self.attempts = 0
         self.shape: ObjectShape | None = None
         self.speed = float(rng.uniform(0.55, 1.0))
+        self._approach: set[int] = set()  # the current plan's phases before its close (ids)
+        self._after_grasp: list[Phase] = []  # its phases after the close: lift, carry, ..., retreat
+        self._handed = False  # the current plan found its grasp made for it (see act)
 
     # ------------------------------------------------------------------ geometry
     def _target_geometry(self):
@@ -230,6 +233,7 @@ class PickPlace(PhaseExpert):
         if self.attempts >= self.max_attempts or (self.attempts and self.placed()):
             return []
         self.attempts += 1
+        self._handed = False
         env, rng = self.env, self.rng
         self.shape = object_shape(env, self.obj)
         shape = self.shape
@@ -347,7 +351,31 @@ class PickPlace(PhaseExpert):
             Phase("retreat", rise_to(max(z_clear, floor + grip_below + 0.08)),
                   GRIPPER_OPEN, tol=0.02, speed=s, max_steps=50),
         ]
+        close = next(i for i, ph in enumerate(phases) if ph.name == "close")
+        self._approach = {id(ph) for ph in phases[:close]}
+        self._after_grasp = phases[close + 1:]
         return phases
+
+    def act(self, obs: dict) -> np.ndarray:
+        # a grasp someone else made (a policy driving, robossm dagger) while this script still approaches:
+        # go on from the lift, never "open" over an object already in the hand
+        a = super().act(obs)
+        if self.current is not None and id(self.current) in self._approach and self.in_hand(obs["privileged"]):
+            self.current, self.queue, self._handed = None, list(self._after_grasp), True
+            a = super().act(obs)  # this step's action from the lift on
+        return a
+
+    def in_hand(self, priv: dict) -> bool:
+        """The fingers are shut on this object: closing commanded, the fingers stopped apart, and the object
+        between them (its centre within 3 cm sideways of the grip site, the site within its height)."""
+        if self.shape is None or not self.fingers_shut():
+            return False
+        robot = self.env.raw.robots[0]
+        fingers = self.env.sim.data.qpos[robot._ref_gripper_joint_pos_indexes]
+        center, bottom = live_center_bottom(self.env, self.obj, self.shape)
+        eef = priv["eef_pos"]
+        return bool(fingers[0] - fingers[1] > 0.004 and np.linalg.norm(eef[:2] - center) < 0.03
+                    and bottom < eef[2] < bottom + self.shape.height + 0.01)
 
     def fingers_shut(self) -> bool:
         """The executed gripper commands have shut the fingers at least half way: their actuators' target
@@ -358,7 +386,10 @@ class PickPlace(PhaseExpert):
         return float(target[0] - target[1]) < 0.5 * FINGERS_OPEN_GAP
 
     def held(self) -> bool:
-        """The object rose with the hand and the fingers are not shut on nothing."""
+        """The object rose with the hand and the fingers are not shut on nothing (for a grasp this script
+        found already made, :meth:`in_hand`: it was planned with the object up)."""
+        if self._handed:
+            return self.in_hand(self.env.privileged())
         _, bottom = live_center_bottom(self.env, self.obj, self.shape)
         fingers = self.env.sim.data.qpos[self.env.raw.robots[0]._ref_gripper_joint_pos_indexes]
         return bottom > self.shape.bottom + 0.02 and abs(fingers[0] - fingers[1]) > 0.003
