@@ -63,3 +63,50 @@ robossm train --stage encoder --object-targets set $common --out $D/runs/dart780
 NUMBA_NUM_THREADS=2 robossm train $common --model robossm --prompt-demos 2 --encoder frozen \
   --encoder-from $D/runs/dart780_enc_set/last --lr 3e-4 --epochs 20 --threads 2 --out $D/runs/dart780_set_robossm
 # then its screen (label robossm_dart780_set), as for robossm_dart780 above.
+
+# ---- stage 4 (2026-12-23) ----------------------------------------------------------------------------------
+# A fresh machine ($ROBOSSM_DATA empty): the data made again with the tolerant-close expert (closes at grip height
+# within 12 mm sideways), 5 DART demos per training task (195 bags, 34 min, 5.8 demos/min, 2 workers) and the
+# unseen tasks' prompt pool (8 clean demos each):
+robossm demos generate --suite libero_object_ambiguous --split test --per-task 8 --scenes sampled --workers 2 \
+  --render-detail fast --out $D/prompts --no-progress
+robossm demos generate $dart --per-task 5
+R=results/libero_object_dart_training
+screen() {  # LABEL CHECKPOINT: the unseen tasks at N_test = 4, 10 episodes per task, seed 0
+  robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint "$1=$2" \
+    --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 10 --seeds 0 --workers 2 --threads 1 \
+    --out results/libero_object_ambiguous_ntest_sweep
+}
+tune() {  # OUT INIT CACHE BAG_DIRS...: cameras frozen from the set encoder, the gripper label led by 2, 10 epochs
+  local out=$1 init=$2 cache=$3; shift 3
+  NUMBA_NUM_THREADS=2 robossm train --bags "$@" --suite libero_object_ambiguous --val-demos 1 --seed 0 \
+    --cache-dir $cache --model robossm --prompt-demos 2 --encoder frozen --encoder-from $R/checkpoints/dart780_enc_set \
+    --init-from $init --gripper-lead 2 --lr 1e-4 --epochs 10 --threads 2 --out $out
+}
+# stage 3's policy (checkpoints/, fp16) fine-tuned on them, the gripper label led by 2 steps, cameras frozen from
+# the set encoder (390 steps, ~3.5 min, 2 threads; tol5_lead2_log.csv):
+tune $D/runs/tol5_set_lead2 $R/checkpoints/dart780_set_robossm_last $D/runs/tol5_cache $BAGS
+screen robossm_tol5_lead2 $D/runs/tol5_set_lead2/last
+# one DAgger round: that policy drives in 2 sampled scenes per training task (prompt: 4 of the task's DART demos),
+# the expert labels every state it visits (78 rollouts, ~27 min, 2 workers):
+robossm dagger --checkpoint $D/runs/tol5_set_lead2/last --bags $BAGS --suite libero_object_ambiguous --per-task 2 \
+  --prompt-demos 4 --workers 2 --threads 1 --out $D/dagger/r1
+# fine-tuned on demos + rollouts (the rollouts are queries only; the lead applies to the demos; dagger1_log.csv):
+tune $D/runs/dagger1 $D/runs/tol5_set_lead2/last $D/runs/dagger1_cache $BAGS $D/dagger/r1/libero_object_ambiguous
+screen robossm_dagger1 $D/runs/dagger1/last
+robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
+# DAgger round 2: the dagger1 policy drives 2 more scenes per task (1502-1503), each with one --freeze of 5-30
+# steps, aggregated with round 1 (78 rollouts, 9 succeeded, ~22 min); then 780 steps on demos + 156 rollouts:
+robossm dagger --checkpoint $D/runs/dagger1/last --bags $BAGS --suite libero_object_ambiguous --per-task 4 \
+  --freeze 30 --prompt-demos 4 --workers 2 --threads 1 --out $D/dagger/r1
+tune $D/runs/dagger2 $D/runs/dagger1/last $D/runs/dagger2_cache $BAGS $D/dagger/r1/libero_object_ambiguous
+screen robossm_dagger2 $D/runs/dagger2/last
+# ---- next (stage 5): the rounds again with the expert that carries a grasp the policy made (commit "a grasp
+# already made ... is carried on"); round 1 into a new directory (the same scenes and prompts; the same states too
+# where $D/runs/tol5_set_lead2 survives, since a rollout is deterministic: the fp16 copy in checkpoints/ drives
+# nearby ones), then fine-tune from tol5_lead2 on demos + these rollouts:
+robossm dagger --checkpoint $R/checkpoints/tol5_lead2 --bags $BAGS --suite libero_object_ambiguous --per-task 2 \
+  --prompt-demos 4 --workers 2 --threads 1 --out $D/dagger/r1b
+tune $D/runs/dagger1b $R/checkpoints/tol5_lead2 $D/runs/dagger1b_cache $BAGS $D/dagger/r1b/libero_object_ambiguous
+screen robossm_dagger1b $D/runs/dagger1b/last
+robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
