@@ -54,7 +54,7 @@ class PickPlace(PhaseExpert):
         self.attempts = 0
         self.shape: ObjectShape | None = None
         self.speed = float(rng.uniform(0.55, 1.0))
-        self._approach: set[int] = set()  # the current plan's phases before its close (ids)
+        self._approach: list[Phase] = []  # the current plan's phases before its close
         self._after_grasp: list[Phase] = []  # its phases after the close: lift, carry, ..., retreat
         self._handed = False  # the current plan found its grasp made for it (see act)
 
@@ -352,7 +352,7 @@ class PickPlace(PhaseExpert):
                   GRIPPER_OPEN, tol=0.02, speed=s, max_steps=50),
         ]
         close = next(i for i, ph in enumerate(phases) if ph.name == "close")
-        self._approach = {id(ph) for ph in phases[:close]}
+        self._approach = phases[:close]
         self._after_grasp = phases[close + 1:]
         return phases
 
@@ -360,7 +360,7 @@ class PickPlace(PhaseExpert):
         # a grasp someone else made (a policy driving, robossm dagger) while this script still approaches:
         # go on from the lift, never "open" over an object already in the hand
         a = super().act(obs)
-        if self.current is not None and id(self.current) in self._approach and self.in_hand(obs["privileged"]):
+        if any(self.current is ph for ph in self._approach) and self.in_hand(obs["privileged"]):
             self.current, self.queue, self._handed = None, list(self._after_grasp), True
             a = super().act(obs)  # this step's action from the lift on
         return a
