@@ -221,7 +221,7 @@ class StepRecorder:
         """Record the observation ``obs`` (the env's current state) before its action."""
         for k in self.frames:
             self.frames[k].append(obs[k])
-        objects = self.env.privileged()["objects"]
+        objects = (obs.get("privileged") or self.env.privileged())["objects"]
         pose = np.empty((len(self.object_names), 7), dtype=np.float64)  # xyz + quat xyzw per object
         for i, name in enumerate(self.object_names):
             pose[i, :3] = objects[name]["pos"]
