@@ -42,7 +42,7 @@ from robossm_ros.eval import runner as _runner
 from robossm_ros.models.checkpoint import checkpoint_digest, checkpoint_image_size, resolve_checkpoint
 from robossm_ros.models.conditioning import prompt_state
 from robossm_ros.sim import suites as _suites
-from robossm_ros.sim.demos import StepRecorder, attempt_rng, demo_path, existing_demos
+from robossm_ros.sim.demos import StepRecorder, attempt_rng, clean_stale_temporaries, demo_path, existing_demos
 from robossm_ros.sim.episode_runner import EpisodeRunner
 from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE
 from robossm_ros.sim.render_detail import render_detail_option
@@ -184,7 +184,9 @@ def plan(cfg: DaggerConfig) -> list[tuple[DaggerConfig, str, int, list[str]]]:
 
 
 def run(cfg: DaggerConfig, quiet: bool = False) -> list[dict]:
-    """Run every planned rollout (workers > 1: a spawn pool, one simulator and policy per process)."""
+    """Run every planned rollout (workers > 1: a spawn pool, one simulator and policy per process), after
+    removing what a killed run left half-written."""
+    clean_stale_temporaries(cfg.out, cfg.suite, list(cfg.tasks))
     jobs = plan(cfg)
     out = []
 
