@@ -38,7 +38,7 @@ from robossm_ros.config import add_options, build, check_fields, option
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.bag_write import write_episode
 from robossm_ros.data.policy_io import clip_action, policy_obs
-from robossm_ros.eval import runner as _runner
+from robossm_ros.eval.runner import bags_by_task, close_worker_envs, worker_env, worker_policy
 from robossm_ros.models.checkpoint import checkpoint_digest, checkpoint_image_size, resolve_checkpoint
 from robossm_ros.models.conditioning import prompt_state
 from robossm_ros.sim import suites as _suites
@@ -104,8 +104,8 @@ def rollout(cfg: DaggerConfig, task: str, scene: int, prompt_bags: list[str]) ->
 
     t0 = time.perf_counter()
     image_size = checkpoint_image_size(cfg.checkpoint)
-    policy = _runner._policy(cfg.checkpoint, "cpu")
-    env = _runner._env(cfg.suite, task, image_size, cfg.max_steps, cfg.render_detail)
+    policy = worker_policy(cfg.checkpoint, "cpu")
+    env = worker_env(cfg.suite, task, image_size, cfg.max_steps, cfg.render_detail)
     state = prompt_state(policy, [read_episode(b) for b in prompt_bags])
     rng = attempt_rng(cfg.seed, task, scene, stream="dagger")
     frozen = range(0)
@@ -165,7 +165,7 @@ def plan(cfg: DaggerConfig) -> list[tuple[DaggerConfig, str, int, list[str]]]:
     Raises:
         ValueError: a task has fewer than ``prompt_demos`` bags under ``cfg.bags``.
     """
-    index = _runner.bags_by_task(cfg.bags)
+    index = bags_by_task(cfg.bags)
     jobs = []
     for task in cfg.tasks:
         pool = [str(b) for b in index.get(task, ([], {}))[0]]
@@ -202,9 +202,8 @@ def run(cfg: DaggerConfig, quiet: bool = False) -> list[dict]:
         try:
             for j in jobs:
                 report(rollout(*j))
-        finally:  # in-process: free the simulator now, not in an interpreter-exit destructor
-            for key in [k for k in _runner._W if k[0] == "env"]:
-                _runner._W.pop(key).close()
+        finally:
+            close_worker_envs()
         return out
     os.environ.setdefault("MUJOCO_GL", "egl")
     with mp.get_context("spawn").Pool(cfg.workers, initializer=_init, initargs=(cfg.threads, os.getpid())) as pool:

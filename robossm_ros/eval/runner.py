@@ -71,27 +71,34 @@ def _init_of_bag(path: str) -> int:
     return int(info.init_state_index) if info else -1
 
 
-def _policy(checkpoint: str, device: str):
+def worker_policy(checkpoint: str, device: str):
+    """This worker process's policy of ``checkpoint`` (loaded once)."""
     key = ("policy", checkpoint)
     if key not in _W:
         _W[key] = load_policy(checkpoint, device=device)
     return _W[key]
 
 
-def _env(suite: str, task: str, image_size: int, max_steps: int | None, render_detail: str):
+def worker_env(suite: str, task: str, image_size: int, max_steps: int | None, render_detail: str):
+    """This worker process's simulator for ``task`` (one at a time: memory)."""
     key = ("env", suite, task, image_size, max_steps, render_detail)
     if key not in _W:
-        for k in [k for k in _W if k[0] == "env"]:  # one simulator per worker: memory
-            _W.pop(k).close()
+        close_worker_envs()
         _W[key] = LiberoEnv(suite, task, image_size=image_size, cameras=True, max_steps=max_steps,
                             render_detail=render_detail)
     return _W[key]
 
 
+def close_worker_envs() -> None:
+    """Free this process's simulator now (an in-process run's end), not in an interpreter-exit destructor."""
+    for key in [k for k in _W if k[0] == "env"]:
+        _W.pop(key).close()
+
+
 def _prompt_state(point: Point, prompt_bags: list[str], device: str):
     key = ("prompt", point.key())
     if key not in _W:
-        policy = _policy(point.checkpoint, device)
+        policy = worker_policy(point.checkpoint, device)
         episodes = [read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
         _W[key] = prompt_state(policy, episodes, _language(policy, point), gamma=point.gamma,
                                time_dilation=point.dilation)
@@ -115,8 +122,8 @@ def _init_worker(threads: int, parent_pid: int | None = None) -> None:
 
 def _job(args) -> tuple[int, dict]:
     job_id, point, episode, init_state, prompt_bags, image_size, max_steps, render_detail, device, partial, media = args
-    policy = _policy(point.checkpoint, device)
-    env = _env(point.suite, point.task, image_size, max_steps, render_detail)
+    policy = worker_policy(point.checkpoint, device)
+    env = worker_env(point.suite, point.task, image_size, max_steps, render_detail)
     state = _prompt_state(point, prompt_bags, device)
     frames = [] if media.get("video") else None
     trace = [] if media.get("tsne") else None
@@ -232,9 +239,8 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         try:
             for args in payload:
                 record(*_job(args))
-        finally:  # in-process: free the simulator now, not in an interpreter-exit destructor
-            for key in [k for k in _W if k[0] == "env"]:
-                _W.pop(key).close()
+        finally:
+            close_worker_envs()
             _W.clear()
     else:
         with ctx.Pool(workers, initializer=_init_worker, initargs=(threads, os.getpid())) as pool:

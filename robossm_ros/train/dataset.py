@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from robossm_ros.data.episode import CAMERAS
+from robossm_ros.data.episode import ACTION_NAMES, CAMERAS
 from robossm_ros.models.encoders import FEATURE_SUFFIX
 from robossm_ros.train.cache import DemoCache
 
@@ -54,7 +54,7 @@ class Augment:
         return np.clip(x + 0.5, 0, 255).astype(np.uint8)
 
 
-GRIPPER = 6  # the gripper command's index in an action
+GRIPPER = ACTION_NAMES.index("gripper")  # the gripper command's index in an action
 
 
 def lead_gripper(actions: np.ndarray, lead: int) -> np.ndarray:
