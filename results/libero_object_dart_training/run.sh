@@ -110,3 +110,17 @@ robossm dagger --checkpoint $R/checkpoints/tol5_lead2 --bags $BAGS --suite liber
 tune $D/runs/dagger1b $R/checkpoints/tol5_lead2 $D/runs/dagger1b_cache $BAGS $D/dagger/r1b/libero_object_ambiguous
 screen robossm_dagger1b $D/runs/dagger1b/last
 robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
+# the round made again with the fixed labels (r1b): 0/20 (11 near the target / 1 elsewhere / 8 never close;
+# config_dagger1b.json). DAgger in training scenes does not carry over to the unseen ones.
+
+# ---- stage 5 (2026-12-24): layouts - the same scenes with their items dealt to other places ----------------------
+# Replaying one of the unseen task's own prompt demos open loop from the evaluation's init states succeeds
+# 29 of 60 times (cream cheese 12/30, tomato sauce 17/30; replay_check.py, 3 prompt demos x init states 0-9): the
+# prompt holds half a solution, and every policy so far scored 0-5 %. In the shipped scenes each item always
+# stands in the same place, so a policy can learn where each item is and read only *which* from the prompt.
+# libero_object_layouts adds 4 layouts of each scene (sim/scene_tasks.py): 156 more tasks, where the same item
+# stands in different places and only the prompt says where. 4 DART demos per layout task (sampled scenes):
+layouts=$(python -c "from robossm_ros.sim import suites; print(' '.join(t for t in suites.get_suite('libero_object_layouts').train if '_LAYOUT' in t))")
+robossm demos generate --suite libero_object_layouts --split train --tasks $layouts --per-task 4 --scenes sampled \
+  --workers 2 --action-noise 0.2 --noise-schedule uniform --hold-jitter 6 --render-detail fast --out $D/demos_dart \
+  --no-progress

@@ -139,12 +139,14 @@ def _job(args) -> tuple[int, dict]:
 
 def _task_stem(task: str) -> str:
     """A file-name stem of a task: its first 40 characters, or for a scene task (whose first 40
-    characters several tasks share) the scene and the item, e.g. ``KETCHUP_milk``."""
+    characters several tasks share) the scene, its layout if not the shipped one, and the item, e.g.
+    ``KETCHUP_milk``, ``KETCHUP_L2_milk``."""
     derived = parse_scene_task(task)
     if derived is None:
         return task[:40]
     scene = derived.base_task[len("pick_up_the_"):-len("_and_place_it_in_the_basket")]
-    return f"{scene.upper()}_{derived.target.removesuffix('_1')}"
+    layout = f"_L{derived.layout}" if derived.layout else ""
+    return f"{scene.upper()}{layout}_{derived.target.removesuffix('_1')}"
 
 
 def _tsne(policy, point: Point, prompt_bags: list[str], trace: list[dict], path: Path) -> Path:

@@ -33,15 +33,20 @@ import numpy as np
 from robossm_ros.eval.protocol import Point, _seed, select_prompt
 from robossm_ros.eval.runner import bags_by_task
 from robossm_ros.sim.libero_env import LiberoEnv
-from robossm_ros.sim.scene_tasks import parse_scene_task
+from robossm_ros.sim.scene_tasks import parse_scene_task, scene_task_name, target_of
 
 RIGHT, WRONG = "right", "wrong"
 
 
 def scene_of(task: str) -> str:
-    """The LIBERO task whose scene (and init states) ``task`` uses: a scene task's base, else itself."""
+    """The task naming the scene ``task`` starts from: a scene task's base (whose init states it uses),
+    in a layout k >= 1 the base's own item in that layout (a layout is a scene of its own), else itself."""
     derived = parse_scene_task(task)
-    return derived.base_task if derived is not None else task
+    if derived is None:
+        return task
+    if derived.layout:
+        return scene_task_name(derived.base_task, target_of(derived.base_task)[:-2], derived.layout)
+    return derived.base_task
 
 
 def scene_groups(tasks: list[str]) -> dict[str, list[str]]:

@@ -25,7 +25,7 @@ from robossm_ros.data.episode import ACTION_DIM, IMAGE_SIZE, check_image_size
 from robossm_ros.sim import suites as _suites
 from robossm_ros.sim.render_detail import (RENDER_DETAIL, RenderStats, apply_render_detail, check_render_detail,
                                            configure_rasterizer)
-from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
+from robossm_ros.sim.scene_tasks import bddl_path, layout_of, parse_scene_task
 
 # LIBERO's camera names for the project's two cameras ("agentview", "wrist").
 _LIBERO_CAMERAS = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
@@ -132,9 +132,11 @@ class LiberoEnv:
 
     @property
     def init_states(self) -> np.ndarray:
-        """(n_init_states, state_dim) LIBERO's fixed initial simulator states of this task."""
+        """(n_init_states, state_dim) LIBERO's fixed initial simulator states of this task; none for a
+        scene layout (:mod:`robossm_ros.sim.scene_tasks`), whose scenes are all sampled."""
         if self._init_states is None:
-            self._init_states = np.asarray(self._bench.get_task_init_states(self._task_index))
+            states = np.asarray(self._bench.get_task_init_states(self._task_index))
+            self._init_states = states[:0] if layout_of(self.task_name) else states
         return self._init_states
 
     @property
@@ -239,6 +241,9 @@ class LiberoEnv:
             IndexError: the index is neither a fixed init state nor a sampled scene.
         """
         n = self.n_init_states
+        if n == 0 and isinstance(init_state_index, (int, np.integer)) and 0 <= init_state_index < SAMPLED_SCENE_BASE:
+            raise IndexError(f"{self.task_name}: a scene layout has no LIBERO init states; its scenes are "
+                             f"sampled: init_state_index >= {SAMPLED_SCENE_BASE}, got {init_state_index}")
         if not isinstance(init_state_index, (int, np.integer)) or not (
                 0 <= init_state_index < n or init_state_index >= SAMPLED_SCENE_BASE):
             raise IndexError(f"{self.task_name}: init_state_index must be an int in [0, {n}) (LIBERO "

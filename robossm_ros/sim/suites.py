@@ -14,7 +14,8 @@ from pathlib import Path
 
 import yaml
 
-from robossm_ros.sim.scene_tasks import bddl_path, parse_scene_task
+from robossm_ros.sim.scene_tasks import (MAX_LAYOUT, bddl_path, parse_scene_task, scene_task_name,
+                                         target_of)
 
 SUITES_FILE = Path(__file__).with_name("suites.yaml")
 SPLITS = ("train", "test", "all")
@@ -55,6 +56,10 @@ class Suite:
     """Score episodes by the fraction of goal predicates met (LIBERO-Long) instead of 0/1."""
     train_suite: str | None = None
     """Suite whose training tasks a policy evaluated on this suite trains on."""
+    layouts: int = 0
+    """How many extra layouts of each LIBERO-Object scene task in ``train`` are trained on too
+    (:mod:`robossm_ros.sim.scene_tasks`: the same items dealt to other places); ``train`` already holds
+    them, after the listed tasks."""
 
     @property
     def test_tasks(self) -> tuple[str, ...]:
@@ -91,6 +96,22 @@ def _str_list(path: Path, where: str, value) -> tuple[str, ...]:
     return tuple(value)
 
 
+def _layout_tasks(train: tuple[str, ...], layouts: int) -> list[str]:
+    """Layouts 1..``layouts`` of every listed task, layout by layout (each must be a LIBERO-Object
+    style task or a scene task of the shipped layout)."""
+    out = []
+    for k in range(1, layouts + 1):
+        for task in train:
+            derived = parse_scene_task(task)
+            if derived is not None and derived.layout:
+                raise ValueError(f"{task!r} is a layout already; list shipped-layout tasks only")
+            target = target_of(task)
+            if target is None:
+                raise ValueError(f"{task!r} is not a LIBERO-Object style pick-and-place task")
+            out.append(scene_task_name(derived.base_task if derived else task, target[:-2], k))
+    return out
+
+
 def parse_suites(data, path: Path = SUITES_FILE) -> dict[str, Suite]:
     """Validate the parsed YAML document and build the suites.
 
@@ -106,7 +127,7 @@ def parse_suites(data, path: Path = SUITES_FILE) -> dict[str, Suite]:
     if not isinstance(raw, dict) or not raw:
         _fail(path, "suites", "expected a non-empty mapping of suite name -> suite")
     allowed = {"benchmark", "max_steps", "train", "test", "description", "partial_credit",
-               "train_suite"}
+               "train_suite", "layouts"}
     suites: dict[str, Suite] = {}
     for name, s in raw.items():
         where = f"suite {name!r}"
@@ -125,6 +146,14 @@ def parse_suites(data, path: Path = SUITES_FILE) -> dict[str, Suite]:
                 or s["max_steps"] <= 0:
             _fail(path, f"{where}.max_steps", f"expected a positive int, got {s['max_steps']!r}")
         train = _str_list(path, f"{where}.train", s.get("train"))
+        layouts = s.get("layouts", 0)
+        if not isinstance(layouts, int) or isinstance(layouts, bool) or not 0 <= layouts <= MAX_LAYOUT:
+            _fail(path, f"{where}.layouts", f"expected an int in [0, {MAX_LAYOUT}], got {layouts!r}")
+        if layouts:
+            try:
+                train = train + tuple(_layout_tasks(train, layouts))
+            except ValueError as exc:
+                _fail(path, f"{where}.layouts", str(exc))
         tests = s["test"]
         if not isinstance(tests, list) or not tests:
             _fail(path, f"{where}.test", "expected a non-empty list of {task, why} entries")
@@ -144,7 +173,7 @@ def parse_suites(data, path: Path = SUITES_FILE) -> dict[str, Suite]:
             name=name, benchmark=s["benchmark"], max_steps=s["max_steps"], train=train,
             test=tuple(test), description=" ".join(str(s.get("description", "")).split()),
             partial_credit=bool(s.get("partial_credit", False)),
-            train_suite=s.get("train_suite"))
+            train_suite=s.get("train_suite"), layouts=layouts)
     for suite in suites.values():
         if suite.train_suite is not None:
             if suite.train_suite not in suites:

@@ -50,7 +50,7 @@ suites:
       start from the same observation differ only in what the prompt shows, so training on them
       rewards reading the prompt. The two test tasks and their scenes stay out of training, as in
       libero_object.
-    train:
+    train: &object_scene_tasks
       - pick_up_the_alphabet_soup_and_place_it_in_the_basket
       - OBJECT_SCENE_ALPHABET_SOUP_pick_up_the_salad_dressing_and_place_it_in_the_basket
       - OBJECT_SCENE_ALPHABET_SOUP_pick_up_the_milk_and_place_it_in_the_basket
@@ -90,6 +90,28 @@ suites:
       - OBJECT_SCENE_ORANGE_JUICE_pick_up_the_bbq_sauce_and_place_it_in_the_basket
       - OBJECT_SCENE_ORANGE_JUICE_pick_up_the_ketchup_and_place_it_in_the_basket
       - OBJECT_SCENE_ORANGE_JUICE_pick_up_the_salad_dressing_and_place_it_in_the_basket
+    test:
+      - task: pick_up_the_cream_cheese_and_place_it_in_the_basket
+        why: >-
+          As in libero_object: the cream cheese is never a target in training and its scene is
+          never a training scene.
+      - task: pick_up_the_tomato_sauce_and_place_it_in_the_basket
+        why: >-
+          As in libero_object: the tomato sauce is never a target in training and its scene is
+          never a training scene.
+
+  libero_object_layouts:
+    benchmark: libero_object
+    max_steps: 280
+    description: >-
+      libero_object_ambiguous's 39 tasks, each also in 4 more layouts of its scene (195 tasks): the
+      same items and regions, the items dealt to other places (robossm_ros/sim/scene_tasks.py,
+      layout_permutation). In the shipped layout every item always stands in the same place, so a
+      policy may learn where each item is and read only which one from the prompt; across layouts
+      only the prompt says where. Layouts have no LIBERO init states: their demos come from sampled
+      scenes. The same two unseen tasks, in their own scenes.
+    train: *object_scene_tasks
+    layouts: 4
     test:
       - task: pick_up_the_cream_cheese_and_place_it_in_the_basket
         why: >-

@@ -111,6 +111,11 @@ def test_grasp_tally_per_label_and_prompt_size_failed_and_all(tmp_path):
 
 def test_swap_pairs_stay_in_their_scene():
     assert S.scene_of(K_MILK) == KETCHUP and S.scene_of(KETCHUP) == KETCHUP
+    # a layout is a scene of its own, shared by the tasks of that layout only
+    k2_milk, k2 = (K_MILK.replace("KETCHUP_", "KETCHUP_LAYOUT2_"),
+                   "OBJECT_SCENE_KETCHUP_LAYOUT2_pick_up_the_ketchup_and_place_it_in_the_basket")
+    assert S.scene_of(k2_milk) == k2 and S.scene_of(k2) == k2 and S.scene_of(k2) != S.scene_of(
+        K_MILK.replace("KETCHUP_", "KETCHUP_LAYOUT3_"))
     assert target_of(K_MILK) == "milk_1" and target_of(KETCHUP) == "ketchup_1"
     assert S.per_scene(SUITE_ORDER, 2) == [KETCHUP, K_BBQ, MILK, M_BUTTER]
     # two evaluated tasks of a scene: a mutual pair; all of a scene: cyclic; alone: the scene's next task

@@ -1,4 +1,5 @@
 """Scene tasks: new LIBERO tasks from an existing scene with another item as the goal."""
+import re
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +9,7 @@ from robossm_ros.sim import scene_tasks as st
 from robossm_ros.sim import suites
 
 AMBIGUOUS = "libero_object_ambiguous"
+LAYOUTS = "libero_object_layouts"
 TEST_TARGETS = ("cream_cheese", "tomato_sauce")
 
 
@@ -31,6 +33,63 @@ def test_names_round_trip_and_the_scene_target_keeps_its_libero_name():
         st.scene_task_name("KITCHEN_SCENE1_open_the_top_drawer_of_the_cabinet", "milk")
 
 
+def test_layout_names_round_trip_and_every_task_of_a_layout_is_prefixed():
+    base = "pick_up_the_ketchup_and_place_it_in_the_basket"
+    own = st.scene_task_name(base, "ketchup", 3)
+    assert own == "OBJECT_SCENE_KETCHUP_LAYOUT3_pick_up_the_ketchup_and_place_it_in_the_basket"
+    t = st.parse_scene_task(st.scene_task_name(base, "bbq_sauce", 12))
+    assert (t.base_task, t.target, t.layout) == (base, "bbq_sauce_1", 12)
+    assert st.layout_of(t.name) == 12 and st.layout_of(base) == 0
+    assert st.layout_of(st.scene_task_name(base, "milk")) == 0
+    assert st.target_of(own) == "ketchup_1"
+    for bad in (-1, 100, 1.0, True):
+        with pytest.raises(ValueError, match="layout must be an int"):
+            st.scene_task_name(base, "milk", bad)
+    assert st.parse_scene_task("OBJECT_SCENE_KETCHUP_LAYOUT0_pick_up_the_milk_and_place_it_in_the_basket") is None
+
+
+def test_layout_permutation_is_a_fixed_derangement_per_scene_and_layout():
+    items = ["a_1", "b_1", "c_1", "d_1", "e_1", "f_1"]
+    assert st.layout_permutation("milk", items, 0) == items
+    perms = [st.layout_permutation("milk", items, k) for k in range(1, 9)]
+    for perm in perms:
+        assert sorted(perm) == items and all(p != i for p, i in zip(perm, items))
+    assert perms == [st.layout_permutation("milk", items, k) for k in range(1, 9)]  # reproducible
+    assert len({tuple(p) for p in perms}) == len(perms)  # layouts differ
+    assert st.layout_permutation("ketchup", items, 1) != perms[0]  # and scenes
+    with pytest.raises(ValueError, match="at least two items"):
+        st.layout_permutation("milk", ["a_1"], 1)
+
+
+def test_derive_a_layout_deals_the_items_to_each_others_regions():
+    base = "pick_up_the_milk_and_place_it_in_the_basket"
+    text = _libero_bddl(base)
+    t = st.parse_scene_task(st.scene_task_name(base, "butter", 2))
+    out = st.derive_bddl(text, t)
+    before, after = (dict(st._init_placements(x)[2]) for x in (text, out))
+    assert set(before) == set(after) and before["basket_1"] == after["basket_1"]
+    items = [o for o in before if o != "basket_1"]
+    assert sorted(after[o] for o in items) == sorted(before[o] for o in items)  # the same regions
+    assert all(after[o] != before[o] for o in items)  # every item elsewhere
+    # only the init facts, the goal, the object of interest and the language change
+    changed = [(a, b) for a, b in zip(text.splitlines(), out.splitlines()) if a != b]
+    assert len(text.splitlines()) == len(out.splitlines()) and len(changed) == 3 + len(items)
+    # every task of a layout deals the scene the same way
+    other = st.derive_bddl(text, st.parse_scene_task(st.scene_task_name(base, "milk", 2)))
+    assert dict(st._init_placements(other)[2]) == after
+
+
+def test_layouts_suite_is_the_ambiguous_tasks_then_four_layouts_of_each():
+    amb, lay = suites.get_suite(AMBIGUOUS), suites.get_suite(LAYOUTS)
+    assert lay.test_tasks == amb.test_tasks and lay.layouts == 4
+    assert lay.train[:39] == amb.train
+    for k in range(1, 5):
+        block = lay.train[39 * k:39 * (k + 1)]
+        assert [st.layout_of(n) for n in block] == [k] * 39
+        assert [st.target_of(n) for n in block] == [st.target_of(n) for n in amb.train]
+    assert not any(f"_the_{item}_" in n for n in lay.train for item in TEST_TARGETS)
+
+
 def test_ambiguous_suite_is_every_non_test_item_of_every_training_scene():
     amb, obj = suites.get_suite(AMBIGUOUS), suites.get_suite("libero_object")
     assert amb.test_tasks == obj.test_tasks
@@ -49,7 +108,7 @@ def test_ambiguous_suite_is_every_non_test_item_of_every_training_scene():
 
 def test_shipped_bddl_files_are_what_derive_bddl_makes():
     shipped = sorted(p.stem for p in (st.BDDL_DIR / "libero_object").glob("*.bddl"))
-    derived = [n for n in suites.get_suite(AMBIGUOUS).train if st.parse_scene_task(n)]
+    derived = [n for n in suites.get_suite(LAYOUTS).train if st.parse_scene_task(n)]
     assert shipped == sorted(derived)
     for name in derived:
         t = st.parse_scene_task(name)
@@ -100,3 +159,27 @@ def test_libero_loads_a_scene_task_and_checks_its_own_goal():
         for _ in range(20):
             sim.step()
         assert env.check_success()
+
+
+@pytest.mark.sim
+def test_a_layout_loads_has_only_sampled_scenes_and_puts_items_in_their_dealt_regions():
+    from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE, LiberoEnv
+
+    base = "pick_up_the_milk_and_place_it_in_the_basket"
+    name = st.scene_task_name(base, "butter", 1)
+    dealt = dict(st._init_placements(st.bddl_path("libero_object", name).read_text())[2])
+    ranges = {}
+    for region, body in re.findall(r"\((\w+)\s+\(:target floor\)\s+\(:ranges \(\s+\(([^)]*)\)", _libero_bddl(base)):
+        ranges[f"floor_{region}"] = [float(v) for v in body.split()]
+    with LiberoEnv(LAYOUTS, name, cameras=False) as env:
+        assert env.n_init_states == 0 and env.goal_predicates() == [("in", "butter_1", "basket_1_contain_region")]
+        with pytest.raises(IndexError, match="no LIBERO init states.*sampled"):
+            env.reset(0)
+        env.reset(SAMPLED_SCENE_BASE)
+        objects = env.privileged()["objects"]
+    for obj, region in dealt.items():
+        if obj == "basket_1":
+            continue
+        x0, y0, x1, y1 = ranges[region]
+        x, y = objects[obj]["pos"][:2]
+        assert x0 - 0.01 <= x <= x1 + 0.01 and y0 - 0.01 <= y <= y1 + 0.01, (obj, region, (x, y))

@@ -7,6 +7,7 @@ from robossm_ros.sim import suites
 EXPECTED = {  # suite: (benchmark, max_steps, n_train, n_test)
     "libero_object": ("libero_object", 280, 8, 2),
     "libero_object_ambiguous": ("libero_object", 280, 39, 2),
+    "libero_object_layouts": ("libero_object", 280, 195, 2),
     "kitchen": ("libero_90", 400, 8, 2),
     "study": ("libero_90", 400, 8, 2),
     "living_room": ("libero_90", 400, 14, 2),
@@ -76,6 +77,11 @@ def _doc(**suite_over):
     (_doc(train=[], train_suite="missing"), "unknown suite"),
     (_doc(train=[]), "no train tasks"),
     (_doc(color="red"), "unknown fields"),
+    (_doc(layouts=-1), "layouts.*expected an int"),
+    (_doc(layouts=True), "layouts.*expected an int"),
+    (_doc(layouts=2), "layouts.*'a' is not a LIBERO-Object style"),
+    (_doc(layouts=1, train=["OBJECT_SCENE_MILK_LAYOUT2_pick_up_the_butter_and_place_it_in_the_basket"]),
+     "is a layout already"),
 ])
 def test_malformed_yaml_gives_a_clear_error(tmp_path, doc, match):
     p = tmp_path / "suites.yaml"
