@@ -124,3 +124,26 @@ layouts=$(python -c "from robossm_ros.sim import suites; print(' '.join(t for t 
 robossm demos generate --suite libero_object_layouts --split train --tasks $layouts --per-task 4 --scenes sampled \
   --workers 2 --action-noise 0.2 --noise-schedule uniform --hold-jitter 6 --render-detail fast --out $D/demos_dart \
   --no-progress
+# (624 bags in 86 min, 7.2 demos/min; the expert succeeded 624 of 634 attempts.) tol5_lead2 fine-tuned on the
+# shipped-layout DART bags + the layouts (195 tasks, 1 demo each held out), lr 3e-4, 10 epochs:
+LBAGS=$D/demos_dart/libero_object_layouts
+NUMBA_NUM_THREADS=2 robossm train --bags $BAGS $LBAGS --suite libero_object_layouts --val-demos 1 --seed 0 \
+  --cache-dir $D/runs/layouts_cache --model robossm --prompt-demos 2 --encoder frozen \
+  --encoder-from $R/checkpoints/dart780_enc_set --init-from $R/checkpoints/tol5_lead2 --gripper-lead 2 \
+  --lr 3e-4 --epochs 10 --threads 2 --out $D/runs/layouts1
+screen robossm_layouts1 $D/runs/layouts1/last
+robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
+# 11/20 at 10 episodes per task (cream cheese 3/10, tomato sauce 8/10, every first close at the target); the same
+# command with --episodes 20 adds the next 10 init states of the same seeded order (the first 10 are kept):
+robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm_layouts1=$D/runs/layouts1/last \
+  --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 20 --seeds 0 --workers 2 --threads 1 \
+  --out results/libero_object_ambiguous_ntest_sweep
+# 18/40 (cream cheese 3/20, tomato sauce 15/20). The prompt swap on the 14 training-scene tasks of the earlier rows
+# (8/14 right, 0/14 wrong; results/libero_object_prompt_swap, config_layouts1.json):
+robossm eval --preset libero_object_prompt_swap --checkpoint robossm_layouts1=$D/runs/layouts1/last \
+  --bags $D/demos_dart/libero_object_ambiguous --init-states 40-49 --episodes 1 --workers 2 --threads 1 \
+  --tasks $(python -c "import json; print(' '.join(json.load(open('results/libero_object_prompt_swap/config_amb.json'))['tasks']))")
+# ---- next (stage 6): ICRT trained the same way (no DART-trained ICRT exists yet: fresh, on the frozen set encoder,
+# all 819 bags), RoboSSM longer (validation still falling at epoch 10), the winners shipped as pretrained (the main
+# job), then the N_test sweep 1-32 on both. $D/runs/layouts1 lost: use
+# $R/checkpoints/layouts1 (fp16) wherever $D/runs/layouts1/last appears.
