@@ -147,3 +147,8 @@ robossm eval --preset libero_object_prompt_swap --checkpoint robossm_layouts1=$D
 # all 819 bags), RoboSSM longer (validation still falling at epoch 10), the winners shipped as pretrained (the main
 # job), then the N_test sweep 1-32 on both. $D/runs/layouts1 lost: use
 # $R/checkpoints/layouts1 (fp16) wherever $D/runs/layouts1/last appears.
+# stage 6, first command: ICRT on the same data, cameras frozen from the same set encoder, from a fresh start
+# (started at the end of 2026-12-24's session; the command resumes it):
+NUMBA_NUM_THREADS=2 robossm train --bags $BAGS $LBAGS --suite libero_object_layouts --val-demos 1 --seed 0 \
+  --cache-dir $D/runs/layouts_cache --model icrt --prompt-demos 2 --encoder frozen \
+  --encoder-from $R/checkpoints/dart780_enc_set --gripper-lead 2 --lr 3e-4 --epochs 20 --threads 2 --out $D/runs/icrt_layouts
