@@ -43,3 +43,18 @@ robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm_d
   --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 10 --seeds 0 --workers 2 --threads 1 \
   --out results/libero_object_ambiguous_ntest_sweep
 robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
+
+# 2026-12-24: stage 6 (results/libero_object_dart_training/run.sh): the two shipped checkpoints (RoboSSM layouts2,
+# ICRT icrt_layouts, at N_test = 4 with 20 episodes per task from the pool of 8) and the N_test sweep on both. The
+# pool extended to 32 demos per unseen task (--per-task 32 adds demos 1008-1031 to the 8 there), then 10 episodes per
+# task at each other N_test (config_sweep_n<N>.json); --episodes 20 extends each point with the next 10 init states.
+# (The runs' weights are the shipped ones: without $D/runs, pretrained:robossm_libero_object and pretrained:icrt_libero_object
+# give the same actions, but as new points of the results file.)
+robossm demos generate --suite libero_object_ambiguous --split test --per-task 32 --scenes sampled \
+  --out $D/prompts --workers 2 --seed 0
+for n in 1 2 8 16 32; do
+  robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm_layouts2=$D/runs/layouts2/last \
+    --checkpoint icrt_layouts=$D/runs/icrt_layouts2/last --bags $D/prompts/libero_object_ambiguous --prompt-demos $n \
+    --episodes 10 --seeds 0 --workers 2 --threads 1 --out results/libero_object_ambiguous_ntest_sweep
+done
+robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep

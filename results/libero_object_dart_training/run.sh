@@ -72,9 +72,9 @@ robossm demos generate --suite libero_object_ambiguous --split test --per-task 8
   --render-detail fast --out $D/prompts --no-progress
 robossm demos generate $dart --per-task 5
 R=results/libero_object_dart_training
-screen() {  # LABEL CHECKPOINT: the unseen tasks at N_test = 4, 10 episodes per task, seed 0
+screen() {  # LABEL CHECKPOINT [EPISODES]: the unseen tasks at N_test = 4, 10 (or EPISODES) episodes per task, seed 0
   robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint "$1=$2" \
-    --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 10 --seeds 0 --workers 2 --threads 1 \
+    --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes ${3:-10} --seeds 0 --workers 2 --threads 1 \
     --out results/libero_object_ambiguous_ntest_sweep
 }
 tune() {  # OUT INIT CACHE BAG_DIRS...: cameras frozen from the set encoder, the gripper label led by 2, 10 epochs
@@ -82,6 +82,12 @@ tune() {  # OUT INIT CACHE BAG_DIRS...: cameras frozen from the set encoder, the
   NUMBA_NUM_THREADS=2 robossm train --bags "$@" --suite libero_object_ambiguous --val-demos 1 --seed 0 \
     --cache-dir $cache --model robossm --prompt-demos 2 --encoder frozen --encoder-from $R/checkpoints/dart780_enc_set \
     --init-from $init --gripper-lead 2 --lr 1e-4 --epochs 10 --threads 2 --out $out
+}
+train_layouts() {  # MODEL OUT LR EPOCHS [INIT]: libero_object_layouts (shipped layouts + layouts), the same cameras and lead
+  local init=${5:+--init-from $5}
+  NUMBA_NUM_THREADS=2 robossm train --bags $BAGS $D/demos_dart/libero_object_layouts --suite libero_object_layouts \
+    --val-demos 1 --seed 0 --cache-dir $D/runs/layouts_cache --model $1 --prompt-demos 2 --encoder frozen \
+    --encoder-from $R/checkpoints/dart780_enc_set $init --gripper-lead 2 --lr $3 --epochs $4 --threads 2 --out $2
 }
 # stage 3's policy (checkpoints/, fp16) fine-tuned on them, the gripper label led by 2 steps, cameras frozen from
 # the set encoder (390 steps, ~3.5 min, 2 threads; tol5_lead2_log.csv):
@@ -127,17 +133,12 @@ robossm demos generate --suite libero_object_layouts --split train --tasks $layo
 # (624 bags in 86 min, 7.2 demos/min; the expert succeeded 624 of 634 attempts.) tol5_lead2 fine-tuned on the
 # shipped-layout DART bags + the layouts (195 tasks, 1 demo each held out), lr 3e-4, 10 epochs:
 LBAGS=$D/demos_dart/libero_object_layouts
-NUMBA_NUM_THREADS=2 robossm train --bags $BAGS $LBAGS --suite libero_object_layouts --val-demos 1 --seed 0 \
-  --cache-dir $D/runs/layouts_cache --model robossm --prompt-demos 2 --encoder frozen \
-  --encoder-from $R/checkpoints/dart780_enc_set --init-from $R/checkpoints/tol5_lead2 --gripper-lead 2 \
-  --lr 3e-4 --epochs 10 --threads 2 --out $D/runs/layouts1
+train_layouts robossm $D/runs/layouts1 3e-4 10 $R/checkpoints/tol5_lead2
 screen robossm_layouts1 $D/runs/layouts1/last
 robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
 # 11/20 at 10 episodes per task (cream cheese 3/10, tomato sauce 8/10, every first close at the target); the same
 # command with --episodes 20 adds the next 10 init states of the same seeded order (the first 10 are kept):
-robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint robossm_layouts1=$D/runs/layouts1/last \
-  --bags $D/prompts/libero_object_ambiguous --prompt-demos 4 --episodes 20 --seeds 0 --workers 2 --threads 1 \
-  --out results/libero_object_ambiguous_ntest_sweep
+screen robossm_layouts1 $D/runs/layouts1/last 20
 # 18/40 (cream cheese 3/20, tomato sauce 15/20). The prompt swap on the 14 training-scene tasks of the earlier rows
 # (8/14 right, 0/14 wrong; results/libero_object_prompt_swap, config_layouts1.json):
 robossm eval --preset libero_object_prompt_swap --checkpoint robossm_layouts1=$D/runs/layouts1/last \
@@ -149,6 +150,16 @@ robossm eval --preset libero_object_prompt_swap --checkpoint robossm_layouts1=$D
 # $R/checkpoints/layouts1 (fp16) wherever $D/runs/layouts1/last appears.
 # stage 6, first command: ICRT on the same data, cameras frozen from the same set encoder, from a fresh start
 # (started at the end of 2026-12-24's session; the command resumes it):
-NUMBA_NUM_THREADS=2 robossm train --bags $BAGS $LBAGS --suite libero_object_layouts --val-demos 1 --seed 0 \
-  --cache-dir $D/runs/layouts_cache --model icrt --prompt-demos 2 --encoder frozen \
-  --encoder-from $R/checkpoints/dart780_enc_set --gripper-lead 2 --lr 3e-4 --epochs 20 --threads 2 --out $D/runs/icrt_layouts
+train_layouts icrt $D/runs/icrt_layouts 3e-4 20
+# (3,120 steps, validation 0.381 -> 0.148, icrt_layouts_log.csv.) Then, as RoboSSM's runs before layouts1 had ~1.8k
+# more steps, 10 epochs more at lr 1e-4 (icrt_layouts2_log.csv: 0.158 -> 0.135; 4,680 steps in all, RoboSSM 4,926):
+train_layouts icrt $D/runs/icrt_layouts2 1e-4 10 $D/runs/icrt_layouts/last
+# ICRT on the unseen tasks at N_test = 4, 20 episodes per task (the same seeded init states as RoboSSM's), and its
+# prompt swap (the same 14 tasks, init states and prompts):
+screen icrt_layouts $D/runs/icrt_layouts2/last 20
+robossm eval --preset libero_object_prompt_swap --checkpoint icrt_layouts=$D/runs/icrt_layouts2/last \
+  --bags $D/demos_dart/libero_object_ambiguous --init-states 40-49 --episodes 1 --workers 2 --threads 1 \
+  --tasks $(python -c "import json; print(' '.join(json.load(open('results/libero_object_prompt_swap/config_amb.json'))['tasks']))")
+# RoboSSM the same way (layouts1 + 10 epochs at lr 1e-4), screened against layouts1 on the same 40 episodes:
+train_layouts robossm $D/runs/layouts2 1e-4 10 $D/runs/layouts1/last
+screen robossm_layouts2 $D/runs/layouts2/last 20

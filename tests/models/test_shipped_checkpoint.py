@@ -1,7 +1,8 @@
 """The checkpoints shipped in the package run on the shipped demo bags (what the README's main job does).
 
 RoboSSM is the main job's policy; the ICRT baseline is shipped so the README's N_test sweep can be
-re-run without training first.
+re-run without training first. Both were trained on libero_object_layouts: the training scenes of
+LIBERO-Object (and their layouts), never the scenes of its two test tasks.
 """
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 
 from robossm_ros.data.bag_discovery import read_episodes
 from robossm_ros.data.policy_io import policy_obs
+from robossm_ros.eval.swap import scene_of
 from robossm_ros.models.checkpoint import load_policy, pretrained_names, read_checkpoint_info
 from robossm_ros.sim import suites
 
@@ -23,8 +25,10 @@ def test_shipped_checkpoint_is_a_libero_object_model_that_never_saw_the_test_tas
     info = read_checkpoint_info(f"pretrained:{name}")
     assert info["model_type"] == SHIPPED[name] and info["config"]["encoder"]["image_size"] == 64
     trained_on = set(info["extra"]["train_tasks"])
-    assert trained_on == set(suites.list_tasks("libero_object", "train"))
-    assert not trained_on & set(suites.list_tasks("libero_object", "test"))
+    assert trained_on == set(suites.list_tasks("libero_object_layouts", "train"))
+    unseen = set(suites.list_tasks("libero_object", "test"))
+    assert unseen == set(suites.list_tasks("libero_object_layouts", "test"))
+    assert not {scene_of(t) for t in trained_on} & unseen  # neither the tasks nor their scenes
     assert info["extra"]["epoch"] >= 1 and info["extra"]["metrics"]["val_loss"] > 0  # a trained one, traceable
     size = (ROOT / "robossm_ros" / "pretrained" / name / "model.safetensors").stat().st_size
     assert size < 20e6  # small enough for git
