@@ -132,7 +132,6 @@ robossm demos generate --suite libero_object_layouts --split train --tasks $layo
   --no-progress
 # (624 bags in 86 min, 7.2 demos/min; the expert succeeded 624 of 634 attempts.) tol5_lead2 fine-tuned on the
 # shipped-layout DART bags + the layouts (195 tasks, 1 demo each held out), lr 3e-4, 10 epochs:
-LBAGS=$D/demos_dart/libero_object_layouts
 train_layouts robossm $D/runs/layouts1 3e-4 10 $R/checkpoints/tol5_lead2
 screen robossm_layouts1 $D/runs/layouts1/last
 robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
