@@ -50,6 +50,12 @@ robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
 # task at each other N_test (config_sweep_n<N>.json); --episodes 20 extends each point with the next 10 init states.
 # (The runs' weights are the shipped ones: without $D/runs, pretrained:robossm_libero_object and pretrained:icrt_libero_object
 # give the same actions, but as new points of the results file.)
+# 2026-12-24, third session: the machine was new, so $D was remade: the pool of 32 from scratch by the command below
+# (64 demos in 203 s; the same names as the lost pool), and $D/runs/{layouts2,icrt_layouts2}/last from the shipped
+# checkpoints with extra.shipped taken out of config.json, which gives back the digests the results record:
+#   python -c 'import json,pathlib,shutil,sys; s,d=map(pathlib.Path,sys.argv[1:]); m=json.loads((s/"config.json").read_text()); m["extra"].pop("shipped"); d.mkdir(parents=True,exist_ok=True); (d/"config.json").write_text(json.dumps(m,indent=2)+"\n"); shutil.copy(s/"model.safetensors",d)' \
+#     robossm_ros/pretrained/robossm_libero_object $D/runs/layouts2/last   (86beb689...; icrt_libero_object -> icrt_layouts2/last, 5514a3f5...)
+# The loop below then resumed (N = 1 had 24 of its 40 episodes) and ran to the end in 36 min.
 robossm demos generate --suite libero_object_ambiguous --split test --per-task 32 --scenes sampled \
   --out $D/prompts --workers 2 --seed 0
 for n in 1 2 8 16 32; do

@@ -11,17 +11,20 @@ from __future__ import annotations
 import json
 import statistics
 import time
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
 from robossm_ros.data.contract import load_contract
 from robossm_ros.data.episode import Episode
 from robossm_ros.models.icrt import ICRTConfig, ICRTPolicy
+from robossm_ros.models.linear import linear, plain_products
 from robossm_ros.models.policy import SequencePolicy
 from robossm_ros.models.policy_encoding import PREFILL_ENCODE_CHUNK
 from robossm_ros.models.policy_inputs import episode_tensors
@@ -54,7 +57,8 @@ class RuntimeRow:
     """Matmul/conv work of the prefill and of its backbone part (torch's FLOP counter; attention added)."""
     roofline_s: float
     backbone_roofline_s: float
-    """prefill_gflop and backbone_gflop at the measured sgemm peak: the fastest the machine could do them."""
+    """prefill_gflop and backbone_gflop at the measured float32 product peak (the faster engine): the fastest
+    the machine could do them."""
     backbone_step_mb: float = 0.0
     """Bytes one backbone step must read at least: every backbone weight once, plus the state (Longhorn's
     conv + SSM state; ICRT's keys and values of every past token). A batch-1 step is bound by this
@@ -62,17 +66,22 @@ class RuntimeRow:
 
 
 def measure_matmul_peak(repeats: int = 5) -> dict:
-    """Best sgemm throughput (GFLOP/s) at the thread count in effect, over shapes like the prefill's."""
+    """Best float32 product throughput (GFLOP/s) at the thread count in effect, over shapes like the
+    prefill's, for each engine the models use (:mod:`robossm_ros.models.linear`): ``mkl`` (``F.linear``)
+    and ``onednn`` (large inference products; on AMD CPUs the faster of the two)."""
     out = {}
-    for m, k, n in GEMM_SHAPES:
-        a, b = torch.randn(m, k), torch.randn(k, n)
-        a @ b
-        best = float("inf")
-        for _ in range(repeats):
-            t = time.perf_counter()
-            a @ b
-            best = min(best, time.perf_counter() - t)
-        out[f"{m}x{k}x{n}"] = 2 * m * k * n / best / 1e9
+    engines = {"mkl": F.linear, **({"onednn": linear} if torch.backends.mkldnn.is_available() else {})}
+    for engine, fn in engines.items():
+        for m, k, n in GEMM_SHAPES:
+            a, w = torch.randn(m, k), torch.randn(n, k)
+            with plain_products() if engine == "mkl" else nullcontext(), torch.no_grad():
+                fn(a, w)
+                best = float("inf")
+                for _ in range(repeats):
+                    t = time.perf_counter()
+                    fn(a, w)
+                    best = min(best, time.perf_counter() - t)
+            out[f"{engine} {m}x{k}x{n}"] = 2 * m * k * n / best / 1e9
     return out
 
 
@@ -96,7 +105,7 @@ def _attention_gflop(policy: SequencePolicy, start: int, length: int) -> float:
 
 
 def _count_gflop(fn) -> float:
-    with FlopCounterMode(display=False) as fc:
+    with plain_products(), FlopCounterMode(display=False) as fc:  # the counter sees ATen's products only
         fn()
     return fc.get_total_flops() / 1e9
 
@@ -220,7 +229,7 @@ def bench_models(policies: dict[str, SequencePolicy], pool: list[Episode], promp
 def format_table(rows: list[RuntimeRow], peak: float) -> str:
     by = {(r.model, r.prompt_demos): r for r in rows}
     ns = sorted({r.prompt_demos for r in rows})
-    lines = [f"matmul roofline (measured sgemm peak): {peak:.0f} GFLOP/s",
+    lines = [f"matmul roofline (measured float32 product peak, best engine): {peak:.0f} GFLOP/s",
              "policy = policy.prefill / policy.step (encoder + backbone + head); bb = backbone only; "
              "times in s, steps in ms",
              f"{'N':>3} {'model':8} {'tokens':>6} {'prefill':>8} {'step_med':>8} {'step_p99':>8} {'total':>7} | "
@@ -262,7 +271,7 @@ def run(prompt_demos: list[int], steps: int = 200, demo_len: int = 200, preset: 
     """Build the models at ``preset`` with random weights and measure; print the table, optionally write JSON."""
     peaks = measure_matmul_peak()
     peak = max(peaks.values())
-    print("sgemm GFLOP/s by shape (m x k x n): " + ", ".join(f"{k} {v:.0f}" for k, v in peaks.items()))
+    print("float32 product GFLOP/s by engine and shape (m x k x n): " + ", ".join(f"{k} {v:.0f}" for k, v in peaks.items()))
     print(f"threads {torch.get_num_threads()}, preset {preset!r}, {demo_len}-step demos, {steps} control steps, "
           f"RoboSSM: {'compiled' if compile else 'eager'} blockwise scan and step")
     policies, pool = {}, None

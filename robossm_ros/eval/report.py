@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 
@@ -56,27 +57,34 @@ def plot(summary: list[dict], x: str, title: str, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # deferred: after the back-end is chosen
 
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    curves = sorted({s["label"] for s in summary}) if x != "label" else []
+    many = len(curves) > 4  # then the legend goes beside the axes, where it hides no curve
+    fig, ax = plt.subplots(figsize=(8.5 if many else 6, 4), dpi=120)
     if x == "label":
         labels = [s["label"] for s in summary]
         ax.bar(labels, [s["rate_mean"] for s in summary], yerr=[s["rate_std"] for s in summary], capsize=4)
         ax.set_xlabel("model")
         plt.setp(ax.get_xticklabels(), rotation=20, ha="right")
     else:
-        for label in sorted({s["label"] for s in summary}):
+        colours = plt.get_cmap("tab20" if len(curves) > 10 else "tab10")
+        for i, label in enumerate(curves):
             pts = sorted((s[x], s["rate_mean"], s["rate_std"]) for s in summary if s["label"] == label)
             xs, ms, sd = (np.array(v) for v in zip(*pts))
-            ax.errorbar(xs, ms, yerr=sd, marker="o", capsize=3, label=label)
-            ax.fill_between(xs, ms - sd, ms + sd, alpha=0.15)
+            colour = colours(i % colours.N)
+            ax.errorbar(xs, ms, yerr=sd, marker="o", capsize=3, label=label, color=colour)
+            ax.fill_between(xs, ms - sd, ms + sd, alpha=0.15, color=colour)
         if x in ("prompt_demos", "dilation"):
             ax.set_xscale("log", base=2)
             ax.set_xticks(sorted({s[x] for s in summary}), [str(v) for v in sorted({s[x] for s in summary})])
         ax.set_xlabel({"prompt_demos": "N_test (prompt demonstrations)", "dilation": "time dilation alpha",
                        "gamma": "beta-scaling gamma"}.get(x, x))
-        ax.legend()
+        if many:
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        else:
+            ax.legend()
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 100)
-    ax.set_title(title, fontsize=9)
+    ax.set_title("\n".join(textwrap.wrap(title, 80)), fontsize=9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)

@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from robossm_ros.data.episode import CAMERAS, IMAGE_SIZE, PROPRIO_DIM, check_image_size
+from robossm_ros.models.linear import Linear
 
 LANGUAGE_DIM = 384  # all-MiniLM-L6-v2 sentence embeddings
 CHANNELS_LAST_MIN_BATCH = 64  # frames from which a no-grad CNN call runs channels-last (see CameraCNN.forward)
@@ -91,7 +92,7 @@ class CameraCNN(nn.Module):
             layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1), nn.SiLU()]
         self.convs = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(4), nn.Flatten())
         self.keypoints = SpatialSoftmax(4 * width, keypoints) if keypoints else None
-        self.proj = nn.Linear(8 * width * 16 + 2 * keypoints, out_features)
+        self.proj = Linear(8 * width * 16 + 2 * keypoints, out_features)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Args: images (N, H, W, 3) uint8. Returns: (N, out_features)."""
@@ -124,13 +125,13 @@ class ObservationEncoder(nn.Module):
         self.cfg, self.use_language = cfg, use_language
         self.cameras = nn.ModuleDict({cam: CameraCNN(cfg.cnn_width, cfg.camera_feat, cfg.keypoints)
                                       for cam in CAMERAS})
-        self.proprio = nn.Sequential(nn.Linear(PROPRIO_DIM, cfg.proprio_feat), nn.SiLU(),
-                                     nn.Linear(cfg.proprio_feat, cfg.proprio_feat))
+        self.proprio = nn.Sequential(Linear(PROPRIO_DIM, cfg.proprio_feat), nn.SiLU(),
+                                     Linear(cfg.proprio_feat, cfg.proprio_feat))
         fused = len(CAMERAS) * cfg.camera_feat + cfg.proprio_feat
         if use_language:
-            self.language = nn.Linear(cfg.language_dim, cfg.language_feat)
+            self.language = Linear(cfg.language_dim, cfg.language_feat)
             fused += cfg.language_feat
-        self.fuse = nn.Sequential(nn.Linear(fused, d_model), nn.SiLU(), nn.Linear(d_model, d_model))
+        self.fuse = nn.Sequential(Linear(fused, d_model), nn.SiLU(), Linear(d_model, d_model))
 
     def forward(self, images: dict[str, torch.Tensor], proprio: torch.Tensor,
                 language: torch.Tensor | None = None) -> torch.Tensor:

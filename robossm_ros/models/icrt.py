@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from robossm_ros.models.encoders import TINY_ENCODER
+from robossm_ros.models.linear import Linear
 from robossm_ros.models.longhorn import LonghornMixer
 from robossm_ros.models.policy import SequencePolicy
 from robossm_ros.models.policy_config import PolicyConfig
@@ -130,8 +131,8 @@ class Attention(nn.Module):
     def __init__(self, d_model: int, n_head: int):
         super().__init__()
         self.n_head, self.head_dim = n_head, d_model // n_head
-        self.qkv = nn.Linear(d_model, 3 * d_model, bias=False)
-        self.out = nn.Linear(d_model, d_model, bias=False)
+        self.qkv = Linear(d_model, 3 * d_model, bias=False)
+        self.out = Linear(d_model, d_model, bias=False)
 
     def forward(self, x, cos, sin, pos0: int, cache: KVCache | None, layer: int) -> torch.Tensor:
         """x (B, T, d); with a cache, writes this chunk's K/V at [pos0, pos0 + T) and attends to [0, pos0 + T)."""
@@ -155,9 +156,9 @@ class Attention(nn.Module):
 class SwiGLU(nn.Module):
     def __init__(self, d_model: int, hidden: int):
         super().__init__()
-        self.w_gate = nn.Linear(d_model, hidden, bias=False)
-        self.w_up = nn.Linear(d_model, hidden, bias=False)
-        self.w_down = nn.Linear(hidden, d_model, bias=False)
+        self.w_gate = Linear(d_model, hidden, bias=False)
+        self.w_up = Linear(d_model, hidden, bias=False)
+        self.w_down = Linear(hidden, d_model, bias=False)
 
     def forward(self, x):
         return self.w_down(F.silu(self.w_gate(x)) * self.w_up(x))

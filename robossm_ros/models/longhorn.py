@@ -37,6 +37,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from robossm_ros.models.compiled import CompiledOrEager
+from robossm_ros.models.linear import Linear
 from robossm_ros.models.longhorn_fused import fused_available, fused_scan, unavailable_reason
 from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused  # noqa: F401 - re-exported
 
@@ -324,12 +325,12 @@ class LonghornMixer(nn.Module):
         self.d_inner = expand * d_model
         self.d_state, self.d_conv = d_state, d_conv
         self.dt_rank = dt_rank or math.ceil(d_model / 16)  # Mamba's default rank for the dt head
-        self.in_proj = nn.Linear(d_model, 2 * self.d_inner, bias=False)
+        self.in_proj = Linear(d_model, 2 * self.d_inner, bias=False)
         self.conv1d = nn.Conv1d(self.d_inner, self.d_inner, d_conv, groups=self.d_inner, bias=True)
-        self.x_proj = nn.Linear(self.d_inner, self.dt_rank + 2 * d_state, bias=False)
-        self.dt_proj = nn.Linear(self.dt_rank, self.d_inner, bias=True)
+        self.x_proj = Linear(self.d_inner, self.dt_rank + 2 * d_state, bias=False)
+        self.dt_proj = Linear(self.dt_rank, self.d_inner, bias=True)
         self.D = nn.Parameter(torch.ones(self.d_inner))
-        self.out_proj = nn.Linear(self.d_inner, d_model, bias=False)
+        self.out_proj = Linear(self.d_inner, d_model, bias=False)
         with torch.no_grad():
             # As Mamba's dt init, but for a sigmoid: initial beta log-uniform in [1e-3, 1e-1], i.e. slow
             # writes and a long memory at the start of training.

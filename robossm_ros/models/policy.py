@@ -31,6 +31,7 @@ from robossm_ros.data.episode import ACTION_DIM, Episode
 from robossm_ros.models import policy_encoding, policy_warmup
 from robossm_ros.models.compiled import CompiledOrEager
 from robossm_ros.models.encoders import ObservationEncoder
+from robossm_ros.models.linear import Linear
 from robossm_ros.models.longhorn_fused import warm_up as warm_up_fused
 from robossm_ros.models.normalization import Normalizer
 from robossm_ros.models.policy_config import VARIANTS, PolicyConfig
@@ -94,8 +95,8 @@ class SequencePolicy(nn.Module):
         self.config = config
         self.encoder = ObservationEncoder(config.encoder, config.d_model, config.use_language)
         self.backbone = self.build_backbone(config)
-        self.head = nn.Sequential(nn.Linear(config.d_model, config.d_model), nn.SiLU(),
-                                  nn.Linear(config.d_model, ACTION_DIM))
+        self.head = nn.Sequential(Linear(config.d_model, config.d_model), nn.SiLU(),
+                                  Linear(config.d_model, ACTION_DIM))
         self.normalizer = Normalizer()
         self.compile_step = False  # torch.compile the encoder of a control step (see set_runtime)
         # the unbound function, so that a deepcopy of the policy encodes with its own weights

@@ -220,8 +220,12 @@ def test_policy_node_end_to_end(ros_install, tiny_checkpoint, prompt_bags, tmp_p
             assert not reads_actions()
             assert t.call(Trigger, "/policy_node/start_recording").success
             wait_for(reads_actions, 10, "the node's action subscription while recording")
+            # --start-delay: the player waits for a subscriber on each topic, and this test node's own action
+            # subscription satisfies that on the action topic before the policy node's new one is matched
+            # (seen on 2026-12-24 under load: the first 3 actions lost, a 9-step demo of 12)
             res = subprocess.run([str(resolve_executable("robossm", launch.env)), "bags", "play", str(bag_b),
-                                  "--wait-timeout", "30"], env=launch.env, capture_output=True, text=True, timeout=120)
+                                  "--wait-timeout", "30", "--start-delay", "1.0"], env=launch.env,
+                                 capture_output=True, text=True, timeout=120)
             assert res.returncode == 0, res.stderr
             time.sleep(0.3)
             r = t.call(Trigger, "/policy_node/stop_recording", timeout_s=60)
