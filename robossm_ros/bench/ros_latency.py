@@ -67,7 +67,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conversion-frames", type=int, default=200,
                         help="with --camera: frames timed for the in-process conversion cost")
     parser.add_argument("--install", default=None, help="colcon install base (default: $ROBOSSM_INSTALL or ./install)")
-    parser.add_argument("--out", default=None, help="write the figures as JSON here too")
+    parser.add_argument("--json", "--out", dest="json", default=None, metavar="PATH",
+                        help="write the figures as JSON here too, as the other benches' --json (--out: its old name)")
     parser.set_defaults(func=run)
 
 
@@ -279,9 +280,9 @@ def run(args: argparse.Namespace) -> int:
     result["load_avg_at_end"] = [round(x, 2) for x in os.getloadavg()]
     print(f"load average (1/5/15 min) at start {result['load_avg_at_start']}, at end {result['load_avg_at_end']} "
           f"on {result['cpus']} CPUs")
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0
 
 

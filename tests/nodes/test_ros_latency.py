@@ -14,7 +14,7 @@ def test_latency_bench_reports_node_and_in_process_step(ros_install, tiny_checkp
     out = tmp_path / "lat.json"
     rc = main(["--checkpoint", str(tiny_checkpoint), "--bags", *map(str, prompt_bags), "--prefill-counts", "1", "2",
                "--repeat", "1", "--prompt-demos", "2", "--modes", "lockstep", "--duration", "2",
-               "--install", str(ros_install), "--out", str(out)])
+               "--install", str(ros_install), "--json", str(out)])
     assert rc == 0
     res = json.loads(out.read_text())
     assert [r["demos"] for r in res["prefill"]["rows"]] == [1, 2]
