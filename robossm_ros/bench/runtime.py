@@ -271,7 +271,8 @@ def run(prompt_demos: list[int], steps: int = 200, demo_len: int = 200, preset: 
     """Build the models at ``preset`` with random weights and measure; print the table, optionally write JSON."""
     peaks = measure_matmul_peak()
     peak = max(peaks.values())
-    print("float32 product GFLOP/s by engine and shape (m x k x n): " + ", ".join(f"{k} {v:.0f}" for k, v in peaks.items()))
+    print("float32 product GFLOP/s by engine and shape (m x k x n): "
+          + ", ".join(f"{k} {v:.0f}" for k, v in peaks.items()))
     print(f"threads {torch.get_num_threads()}, preset {preset!r}, {demo_len}-step demos, {steps} control steps, "
           f"RoboSSM: {'compiled' if compile else 'eager'} blockwise scan and step")
     policies, pool = {}, None

@@ -16,8 +16,10 @@ from robossm_ros.data.episode import CAMERAS
 from robossm_ros.models.encoders import FEATURE_SUFFIX, ObservationEncoder
 from robossm_ros.models.normalization import Normalizer
 
-PREFILL_ENCODE_CHUNK = 512
-"""Frames encoded at once during prefill: bounds the CNN's activation memory (~35 MB per chunk at 64 px)."""
+PREFILL_ENCODE_CHUNK = 64
+"""Frames encoded at once during prefill: bounds the CNN's activation memory (~4 MB per chunk at 64 px). Small
+chunks are also faster: a chunk's activations stay in the cache and reuse the allocator's pages (a 32-demo
+prefill 0.1 s faster than at 512 on 2026-12-24's machine, README "Runtime")."""
 
 
 def has_camera_features(batch: Mapping) -> bool:

@@ -182,6 +182,35 @@ def test_state_carries_across_calls_and_block_boundaries(pieces):
     torch.testing.assert_close(torch.cat(outs, 1), full, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("T", [16, 17, 50])
+def test_long_inference_sequences_run_in_pieces_with_the_same_result(T, monkeypatch):
+    """Without gradients a sequence longer than INFERENCE_CHUNK runs piece by piece (the state carried): the
+    same features and state as in one call (float64), with and without a starting state."""
+    monkeypatch.setattr(lh, "INFERENCE_CHUNK", 16)
+    stack = tiny_stack(2)
+    h = torch.randn(2, T + 5, 8, dtype=torch.float64)
+    _, start = stack(h[:, :5])
+    for state in (None, start):
+        with torch.enable_grad():  # gradients on: one call
+            whole, whole_state = stack(h[:, 5:], state)
+        calls = []
+        real = lh.LonghornMixer.forward
+
+        def counting(self, *a, **k):
+            calls.append(a[0].shape[1])
+            return real(self, *a, **k)
+        monkeypatch.setattr(lh.LonghornMixer, "forward", counting)
+        with torch.no_grad():
+            pieces, piece_state = stack(h[:, 5:], state)
+        monkeypatch.setattr(lh.LonghornMixer, "forward", real)
+        pieces_n = [min(16, T - i) for i in range(0, T, 16)]  # a 1-step piece takes the step path instead
+        assert calls == [n for n in pieces_n if n > 1 for _ in stack.mixers]
+        torch.testing.assert_close(pieces, whole.detach(), rtol=1e-12, atol=1e-12)
+        for a, b in zip(piece_state.ssm + piece_state.conv, whole_state.ssm + whole_state.conv):
+            torch.testing.assert_close(a, b.detach(), rtol=1e-12, atol=1e-12)
+        assert piece_state.steps == whole_state.steps
+
+
 def test_forward_does_not_modify_given_state_and_clone_is_independent():
     stack = tiny_stack()
     h = torch.randn(1, 10, 8, dtype=torch.float64)

@@ -183,6 +183,7 @@ def test_a_prompt_bag_with_a_huge_joint_is_refused_naming_it(prompt_bags, tmp_pa
 
 def test_warm_up_runs_the_fused_kernels_a_prefill_and_steps(monkeypatch, tmp_path):
     import robossm_ros.models.policy as policy_module
+    from robossm_ros.models.policy_encoding import PREFILL_ENCODE_CHUNK
     from robossm_ros.nodes.prompt import warm_up
 
     calls = []
@@ -193,7 +194,8 @@ def test_warm_up_runs_the_fused_kernels_a_prefill_and_steps(monkeypatch, tmp_pat
     real_prefill = policy.prefill
     monkeypatch.setattr(policy, "prefill", lambda eps, **k: calls.append(len(eps[0])) or real_prefill(eps, **k))
     msg = warm_up(policy)
-    assert calls[0] == "fused" and calls[-1] == "steps" and calls[1] > 512, calls
+    # the warm-up prompt: a full encoder chunk and a partial one
+    assert calls[0] == "fused" and calls[-1] == "steps" and calls[1] > PREFILL_ENCODE_CHUNK, calls
     assert "fused Longhorn kernels" in msg and "prefill" in msg
     fused["warm_up"] = lambda: (_ for _ in ()).throw(RuntimeError("no compiler"))
     assert "failed to warm up (RuntimeError: no compiler)" in warm_up(policy)  # never stops the node
