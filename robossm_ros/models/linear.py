@@ -1,15 +1,14 @@
 """The models' linear layer: ``nn.Linear``, with large inference batches on the CPU computed by oneDNN.
 
-PyTorch's CPU ``F.linear`` calls MKL's sgemm, which on AMD processors runs its AVX2 kernels whatever the
-CPU supports: ~120 GFLOP/s on one core of this project's AVX-512 machine, where oneDNN's matmul (bundled
-with PyTorch, already the engine of its CPU convolutions) reaches ~260 (``robossm bench runtime`` prints
-both). A prompt prefill or a feature-cache pass is almost all such products (thousands of rows), so
+PyTorch's CPU ``F.linear`` calls MKL's sgemm, which reached only AVX2 speed (~120 GFLOP/s on one core) on
+this project's AVX-512 AMD machine, where oneDNN's matmul (bundled with PyTorch, already the engine of its
+CPU convolutions) reaches ~260 (``robossm bench runtime`` prints both). A prompt prefill or a feature-cache pass is almost all such products (thousands of rows), so
 those calls go to oneDNN; everything else stays on ``F.linear``: training (autograd), float64 (the
 reference of the float64 tests), autocast, other devices, code being compiled, and small products
 (a control step's one row), where oneDNN's fixed cost per call is larger than its gain.
 
 Both compute the same float32 product, to rounding (their summation orders differ):
-``tests/models/test_linear.py``. The weights are converted for oneDNN on every call (~1 % of a prefill
+``tests/models/test_linear.py``. The weights are converted for oneDNN on every call (~2 % of a prefill
 product's time), so nothing is cached and a changed weight is always seen.
 """
 from __future__ import annotations
