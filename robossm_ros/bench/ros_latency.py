@@ -6,9 +6,12 @@
    a real ``policy_node`` process (lockstep: event-driven answers; realtime: its control-rate timer), over
    a long run (``--duration``).
 3. With ``--camera 1280x720``: the same with a robot's cameras, the demo frames upscaled into
-   1280x720 pictures sent as raw bgr8 and/or JPEG (``--camera-formats``), so the node's crop/resize
-   (and decode) is part of every observation; plus the per-frame conversion cost in process (median
-   and p99 of ``--conversion-frames`` frames) and as the node's diagnostics report it.
+   1280x720 pictures sent as raw bgr8 or rgba8 and/or JPEG or PNG (``--camera-formats``, one run each),
+   so the node's crop/resize (and decode) is part of every observation; plus the per-frame conversion
+   cost in process (median and p99 of ``--conversion-frames`` frames) and as the node's diagnostics
+   report it. ``--camera-setup agentview=640x480:rgba8 wrist=800x600:png`` gives each camera its own
+   size and format (one run), and ``--joint-layout robot`` sends the joint states as a robot does (the
+   contract's joints reordered, 4 extra ones): together, a robot-style client.
 
 This module stays ROS-free at import (``robossm bench`` registers it); the DDS side is the harness's
 probe, robossm_ros.ros.latency_probe, imported when the latency part runs.
@@ -32,6 +35,7 @@ from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.policy_io import policy_obs
 from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy, resolve_checkpoint
 from robossm_ros.nodes.camera import CameraFit
+from robossm_ros.ros.camera_spec import CAMERA_FORMATS, JOINT_LAYOUTS, RAW_FORMATS
 from robossm_ros.ros.launcher import Launcher
 
 
@@ -58,8 +62,15 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="policy_node compile_step: torch.compile its control step (compiled at start-up)")
     parser.add_argument("--camera", default=None, metavar="WxH",
                         help="publish robot-sized camera frames (e.g. 1280x720) instead of the checkpoint's size")
-    parser.add_argument("--camera-formats", nargs="+", choices=("bgr8", "jpeg"), default=["bgr8", "jpeg"],
-                        help="with --camera: raw bgr8 Image (reliable QoS) and/or JPEG CompressedImage")
+    parser.add_argument("--camera-formats", nargs="+", choices=CAMERA_FORMATS, default=["bgr8", "jpeg"],
+                        help="with --camera: raw bgr8/rgba8 Image (reliable QoS) and/or JPEG/PNG CompressedImage "
+                             "(best effort), one run each")
+    parser.add_argument("--camera-setup", nargs=2, default=None, metavar="CAM=WxH:FORMAT",
+                        help="instead of --camera: each camera its own size and format, one run, e.g. "
+                             "agentview=640x480:rgba8 wrist=800x600:png")
+    parser.add_argument("--joint-layout", choices=JOINT_LAYOUTS, default="contract",
+                        help="joint states as the contract names them, or as a robot's (contract joints "
+                             "reordered, 4 extra joints the node must ignore)")
     parser.add_argument("--fastdds-profile", default=None, metavar="XML",
                         help="FASTDDS_DEFAULT_PROFILES_FILE for the node and the probe (e.g. "
                              "config/fastdds_large_frames.xml); raw --camera frames then go best effort, "
@@ -135,28 +146,59 @@ def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, ste
     return float(np.median(times) * 1e3)
 
 
-def parse_camera(text: str) -> tuple[int, int]:
+MAX_CAMERA_SIDE = 8192
+
+
+def parse_camera(text: str, option: str = "--camera") -> tuple[int, int]:
     """"1280x720" (W x H) -> (H, W)."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"--camera must be WxH, e.g. 1280x720, got {text!r}") from None
-    if w < 1 or h < 1:
-        raise ValueError(f"--camera must be positive, got {text!r}")
+        raise ValueError(f"{option} must be WxH, e.g. 1280x720, got {text!r}") from None
+    if not (1 <= w <= MAX_CAMERA_SIDE and 1 <= h <= MAX_CAMERA_SIDE):
+        raise ValueError(f"{option} must be 1..{MAX_CAMERA_SIDE} pixels a side, got {text!r}")
     return h, w
 
 
-def bench_conversion(bags: list[str], camera_hw: tuple[int, int], image_size: int, formats: list[str],
+def parse_camera_setup(items: list[str]) -> dict[str, tuple[tuple[int, int], str]]:
+    """["agentview=640x480:rgba8", "wrist=800x600:png"] -> {camera: ((H, W), format)}, both cameras once."""
+    out: dict[str, tuple[tuple[int, int], str]] = {}
+    for item in items:
+        cam, _, rest = item.partition("=")
+        size, _, fmt = rest.partition(":")
+        if cam not in ("agentview", "wrist") or cam in out or fmt not in CAMERA_FORMATS:
+            raise ValueError(f"--camera-setup: each of agentview and wrist once as CAM=WxH:FORMAT, FORMAT one of "
+                             f"{', '.join(CAMERA_FORMATS)}, got {item!r}")
+        out[cam] = (parse_camera(size, "--camera-setup"), fmt)
+    if set(out) != {"agentview", "wrist"}:
+        raise ValueError("--camera-setup: give agentview=WxH:FORMAT and wrist=WxH:FORMAT")
+    return out
+
+
+def camera_label(hw: tuple[int, int], fmt: str) -> str:
+    return f"{hw[1]}x{hw[0]}_{fmt}"
+
+
+def setup_label(cameras: dict[str, tuple[tuple[int, int], str]]) -> str:
+    """"640x480_bgr8" when both cameras are alike, else "agentview_640x480_rgba8_wrist_800x600_png"."""
+    labels = {cam: camera_label(*spec) for cam, spec in cameras.items()}
+    if len(set(labels.values())) == 1:
+        return labels["agentview"]
+    return "_".join(f"{cam}_{labels[cam]}" for cam in ("agentview", "wrist"))
+
+
+def bench_conversion(bags: list[str], specs: list[tuple[tuple[int, int], str]], image_size: int,
                      frames: int = 200) -> dict:
-    """Per-frame cost (ms, median and p99) of turning one robot camera frame into the checkpoint's image,
-    in this process, exactly as policy_node does (convert.camera_msg_to_array)."""
+    """Per-frame cost (ms, median and p99) of turning one robot camera frame of each (size, format) into
+    the checkpoint's image, in this process, exactly as policy_node does (convert.camera_msg_to_array);
+    keyed ``WxH_format``."""
     from robossm_ros.nodes import convert  # deferred: imports the ROS message packages
     from robossm_ros.ros.latency_probe import camera_messages  # deferred: imports rclpy
 
     ep = read_episode(str(find_bags(bags)[0]))
     fit = CameraFit((image_size, image_size))
     out = {}
-    for fmt in formats:
+    for camera_hw, fmt in dict.fromkeys(specs):
         msgs = camera_messages(ep.agentview, camera_hw, fmt)
         convert.camera_msg_to_array(msgs[0], "camera", fit)  # first-call costs
         times = []
@@ -165,14 +207,13 @@ def bench_conversion(bags: list[str], camera_hw: tuple[int, int], image_size: in
             convert.camera_msg_to_array(msgs[i % len(msgs)], "camera", fit)
             times.append((time.perf_counter() - t0) * 1e3)
         size = np.mean([len(m.data) for m in msgs])
-        out[fmt] = {"ms_p50": round(float(np.percentile(times, 50)), 3),
+        out[camera_label(camera_hw, fmt)] = {"ms_p50": round(float(np.percentile(times, 50)), 3),
                     "ms_p99": round(float(np.percentile(times, 99)), 3), "bytes_per_frame": int(size)}
     return out
 
 
 def node_params(checkpoint: str, prompt_bags: list[str], mode: str, device: str, compile_step: bool = False,
-                camera: tuple[int, int] | None = None, camera_format: str = "bgr8",
-                camera_reliable: bool = True) -> dict:
+                cameras: dict[str, tuple[tuple[int, int], str]] | None = None, camera_reliable: bool = True) -> dict:
     """The benchmarked policy_node's parameters. ``checkpoint`` is resolved here (a directory, either of its
     files, or ``pretrained:NAME``): the node runs in another directory, and ``pretrained:NAME`` read as a
     path would name no checkpoint there.
@@ -183,33 +224,31 @@ def node_params(checkpoint: str, prompt_bags: list[str], mode: str, device: str,
     params = {"checkpoint": str(resolve_checkpoint(checkpoint).resolve()), "prompt_bags": list(prompt_bags),
               "mode": mode, "device": device, "control_rate_hz": load_contract().control_rate_hz,
               "compile_step": bool(compile_step)}
-    if camera is not None:
-        for cam in ("agentview", "wrist"):
-            if camera_format == "jpeg":
-                params[f"{cam}.transport"] = "compressed"
-            elif camera_reliable:
-                params[f"{cam}.reliability"] = "reliable"  # raw frames over 512 KB: see latency_probe
+    for cam, (_, fmt) in (cameras or {}).items():
+        if fmt not in RAW_FORMATS:
+            params[f"{cam}.transport"] = "compressed"
+        elif camera_reliable:
+            params[f"{cam}.reliability"] = "reliable"  # raw frames over 512 KB: see latency_probe
     return params
 
 
 def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str, duration_s: float,
                   rate_hz: float, device: str, install: str | None, compile_step: bool = False,
-                  camera: tuple[int, int] | None = None, camera_format: str = "bgr8",
-                  camera_reliable: bool = True) -> dict:
-    """Latency and rate against a policy_node process in ``mode`` (with ``camera``: robot-sized frames
-    in ``camera_format``)."""
+                  cameras: dict[str, tuple[tuple[int, int], str]] | None = None, camera_reliable: bool = True,
+                  joint_layout: str = "contract") -> dict:
+    """Latency and rate against a policy_node process in ``mode`` (with ``cameras``: each camera's
+    robot-sized frames, ``{camera: ((H, W), format)}``; ``joint_layout``: see latency_probe.joint_state)."""
     from robossm_ros.ros.latency_probe import probe  # deferred: imports rclpy
 
     paths = [str(Path(p).resolve()) for p in find_bags(bags)]
     ep = read_episode(paths[0])
     frames = {"agentview": ep.agentview, "wrist": ep.wrist, "proprio": ep.proprio}
-    params = node_params(checkpoint, paths[:prompt_demos], mode, device, compile_step, camera, camera_format,
-                         camera_reliable)
+    params = node_params(checkpoint, paths[:prompt_demos], mode, device, compile_step, cameras, camera_reliable)
     with Launcher(install=install) as launch:
         node = launch.start("policy_node", params=params)
         try:
-            res = probe(launch.domain_id, frames, rate_hz, duration_s, mode, camera=camera,
-                        camera_format=camera_format, camera_reliable=camera_reliable, alive=node.alive)
+            res = probe(launch.domain_id, frames, rate_hz, duration_s, mode, cameras=cameras,
+                        camera_reliable=camera_reliable, joint_layout=joint_layout, alive=node.alive)
         except Exception as exc:
             raise RuntimeError(f"{exc}\npolicy_node log ({node.log_path}):\n{node.log_text()}") from exc
         if not node.alive():
@@ -218,10 +257,12 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     out["prompt_demos"] = min(prompt_demos, len(paths))
     out["observation_rate_hz"] = rate_hz
     out["image_size"] = list(np.asarray(ep.agentview.shape[1:3]).tolist())
-    out["camera"] = None if camera is None else {
-        "height": camera[0], "width": camera[1], "format": camera_format,
-        "reliability": "best_effort" if camera_format == "jpeg" or not camera_reliable else "reliable",
-        "fastdds_profile": os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE")}
+    out["cameras"] = None if cameras is None else {
+        cam: {"height": hw[0], "width": hw[1], "format": fmt,
+              "reliability": "reliable" if fmt in RAW_FORMATS and camera_reliable else "best_effort"}
+        for cam, (hw, fmt) in cameras.items()}
+    out["fastdds_profile"] = os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE")
+    out["joint_layout"] = joint_layout
     out["compile_step"] = bool(compile_step)
     out["in_process_step_ms_p50"] = round(in_process_step_ms(checkpoint, paths, prompt_demos,
                                                              compile_step=compile_step), 3)
@@ -247,27 +288,36 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {'demos':>5} {'steps':>6} {'read bags s':>11} {'prefill s':>9}")
             for r in pf["rows"]:
                 print(f"  {r['demos']:>5} {r['steps']:>6} {r['read_s']:>11.3f} {r['prefill_s']:>9.3f}")
-        camera = parse_camera(args.camera) if args.camera else None
-        runs = [(None, "")] if camera is None else [(camera, f) for f in args.camera_formats]
-        if camera is not None:
+        if args.camera and args.camera_setup:
+            raise ValueError("give --camera (both cameras alike) or --camera-setup (each its own), not both")
+        if args.camera_setup:
+            runs = [parse_camera_setup(args.camera_setup)]
+        elif args.camera:
+            hw = parse_camera(args.camera)
+            runs = [{"agentview": (hw, f), "wrist": (hw, f)} for f in args.camera_formats]
+        else:
+            runs = [None]
+        if runs != [None]:
             size = checkpoint_image_size(args.checkpoint)
-            conv = bench_conversion(args.bags, camera, size, args.camera_formats, args.conversion_frames)
-            result["conversion"] = {"camera": args.camera, "image_size": size, **conv}
-            for fmt, c in conv.items():
-                print(f"conversion {args.camera} {fmt} ({c['bytes_per_frame'] / 1e3:.0f} kB/frame) -> {size}x{size}, "
+            conv = bench_conversion(args.bags, [spec for r in runs for spec in r.values()], size, args.conversion_frames)
+            result["conversion"] = {"image_size": size, **conv}
+            for label, c in conv.items():
+                print(f"conversion {label.replace('_', ' ')} ({c['bytes_per_frame'] / 1e3:.0f} kB/frame) -> {size}x{size}, "
                       f"in process: p50 {c['ms_p50']:.2f} ms, p99 {c['ms_p99']:.2f} ms per frame")
-        for mode, (cam_hw, fmt) in [(m, r) for m in args.modes for r in runs]:
+        for mode, cameras in [(m, r) for m in args.modes for r in runs]:
             lat = bench_latency(args.checkpoint, args.bags, args.prompt_demos, mode, args.duration, args.rate,
-                                args.device, args.install, args.compile_step, camera=cam_hw, camera_format=fmt or "bgr8",
-                                camera_reliable=not args.fastdds_profile)
-            key = f"latency_{mode}" + (f"_{args.camera}_{fmt}" if cam_hw else "")
+                                args.device, args.install, args.compile_step, cameras=cameras,
+                                camera_reliable=not args.fastdds_profile, joint_layout=args.joint_layout)
+            label = "" if cameras is None else setup_label(cameras)
+            key = f"latency_{mode}" + (f"_{label}" if label else "")
             result[key] = lat
             d = lat["node_diagnostics"]
-            if cam_hw:
-                print(f"node conversion ({args.camera} {fmt}): agentview p50 {d.get('agentview_convert_ms_p50', '?')} "
+            if cameras is not None:
+                print(f"node conversion ({label.replace('_', ' ')}): agentview p50 {d.get('agentview_convert_ms_p50', '?')} "
                       f"ms, p99 {d.get('agentview_convert_ms_p99', '?')} ms; wrist p50 "
                       f"{d.get('wrist_convert_ms_p50', '?')} ms, p99 {d.get('wrist_convert_ms_p99', '?')} ms")
-            print(f"obs->action over DDS, {mode}{' ' + args.camera + ' ' + fmt if cam_hw else ''}, "
+            print(f"obs->action over DDS, {mode}{' ' + label.replace('_', ' ') if label else ''}, "
+                  f"joint states {args.joint_layout}, "
                   f"{lat['duration_s']:.0f} s at {args.rate:g} Hz: "
                   f"p50 {lat['latency_ms_p50']:.2f} ms, p99 {lat['latency_ms_p99']:.2f} ms, "
                   f"max {lat['latency_ms_max']:.2f} ms; {lat['actions_received']}/{lat['observations_sent']} "

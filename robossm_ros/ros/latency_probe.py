@@ -9,11 +9,13 @@ stamp of the observation it answers, latency = receive time - that stamp, on one
 - realtime: the node's own 20 Hz timer decides when to act (latency then also includes the wait for
   the next tick, 0-50 ms); the achieved rate is actions received per second over the whole run.
 
-With ``camera=(H, W)`` the probe plays a robot's cameras instead: each frame is the demo frame upscaled
-into the centre of an H x W picture (a colour gradient around it, which the node's centred crop cuts
-away), published as raw bgr8 sensor_msgs/Image (reliable: Fast DDS loses best-effort frames over its
-512 KB shared-memory segment between processes) or as a JPEG sensor_msgs/CompressedImage (best effort)
-on ``<camera topic>/compressed``; the node's conversion of each frame is then part of the latency.
+With ``cameras`` the probe plays a robot's cameras instead, each camera its own size and format: each
+frame is the demo frame upscaled into the centre of an H x W picture (a colour gradient around it, which
+the node's centred crop cuts away), published as a raw bgr8 or rgba8 sensor_msgs/Image (reliable: Fast
+DDS loses best-effort frames over its 512 KB shared-memory segment between processes) or as a JPEG or
+PNG sensor_msgs/CompressedImage (best effort) on ``<camera topic>/compressed``; the node's conversion of
+each frame is then part of the latency. With ``joint_layout="robot"`` the joint states are a robot's:
+the contract's joints in another order, with extra joints the node must ignore (it matches by name).
 
 Used by ``robossm bench ros`` (robossm_ros/bench/ros_latency.py).
 """
@@ -35,6 +37,7 @@ from sensor_msgs.msg import CompressedImage, Image, JointState
 
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.discovery import default_local_discovery
+from robossm_ros.ros.camera_spec import CAMERA_FORMATS, EXTRA_JOINTS, JOINT_LAYOUTS, RAW_FORMATS
 
 
 @dataclass
@@ -59,7 +62,6 @@ class ProbeResult:
         }
 
 
-CAMERA_FORMATS = ("bgr8", "jpeg")
 RELIABLE_DEPTH = 2
 
 
@@ -89,17 +91,35 @@ def camera_messages(frames: np.ndarray, hw: tuple[int, int], fmt: str, n: int = 
         if fmt == "bgr8":
             out.append(Image(height=hw[0], width=hw[1], encoding="bgr8", step=3 * hw[1],
                              data=np.ascontiguousarray(big[:, :, ::-1]).tobytes()))
+        elif fmt == "rgba8":
+            rgba = np.concatenate([big, np.full(big.shape[:2] + (1,), 255, np.uint8)], axis=2)
+            out.append(Image(height=hw[0], width=hw[1], encoding="rgba8", step=4 * hw[1], data=rgba.tobytes()))
         else:
             buf = io.BytesIO()
-            PILImage.fromarray(big).save(buf, "JPEG", quality=quality)
-            out.append(CompressedImage(format="rgb8; jpeg compressed bgr8", data=buf.getvalue()))
+            if fmt == "jpeg":
+                PILImage.fromarray(big).save(buf, "JPEG", quality=quality)
+            else:
+                PILImage.fromarray(big).save(buf, "PNG")
+            out.append(CompressedImage(format=f"rgb8; {fmt} compressed bgr8", data=buf.getvalue()))
     return out
+
+
+def joint_state(proprio: np.ndarray, stamp_ns: int, layout: str = "contract") -> JointState:
+    """One (9,) proprio row as the probe's JointState: the contract's (``contract``), or a robot's
+    (``robot``: :data:`EXTRA_JOINTS` first, then the contract's joints in reverse order)."""
+    msg = convert.arrays_to_joint_state(proprio[:7], proprio[7:], stamp_ns)
+    if layout == "robot":
+        msg.name = list(EXTRA_JOINTS) + list(reversed(msg.name))
+        msg.position = [0.1 * (i + 1) for i in range(len(EXTRA_JOINTS))] + list(reversed(msg.position))
+    elif layout != "contract":
+        raise ValueError(f"joint layout must be one of {JOINT_LAYOUTS}, got {layout!r}")
+    return msg
 
 
 def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float, duration_s: float,
           mode: str, warmup_s: float = 3.0, node_name: str = "policy_node",
-          camera: tuple[int, int] | None = None, camera_format: str = "bgr8",
-          camera_reliable: bool = True, alive: Callable[[], bool] | None = None) -> ProbeResult:
+          cameras: dict[str, tuple[tuple[int, int], str]] | None = None, camera_reliable: bool = True,
+          joint_layout: str = "contract", alive: Callable[[], bool] | None = None) -> ProbeResult:
     """Publish observations at ``publish_rate_hz`` for ``duration_s`` and time the answers.
 
     Args:
@@ -108,11 +128,12 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
         publish_rate_hz: observation rate (a camera's rate).
         duration_s: measured run length (after ``warmup_s`` unmeasured seconds).
         mode: the node's mode ("lockstep" or "realtime"), for the record.
-        camera: (H, W): publish robot-sized camera frames (see the module docstring); None: the
-            frames as they are, rgb8.
-        camera_format: with ``camera``: "bgr8" (raw) or "jpeg" (CompressedImage, best effort).
+        cameras: {"agentview": ((H, W), format), "wrist": ((H, W), format)}: publish robot-sized camera
+            frames (see the module docstring), format one of :data:`CAMERA_FORMATS`; None: the frames as
+            they are, rgb8.
         camera_reliable: raw frames published reliably (needed with Fast DDS's default transports, see
             config/fastdds_large_frames.xml); False: best effort, as a camera driver's sensor-data QoS.
+        joint_layout: "contract" or "robot" (see :func:`joint_state`).
         alive: whether the policy node's process still runs; once it is false the probe stops at once.
 
     Raises:
@@ -129,20 +150,19 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
     node = rclpy.create_node("robossm_latency_probe", context=ctx)
     c = convert.wire_contract()
     cam_msgs = None
-    if camera is None:
-        pubs = {"agentview": node.create_publisher(Image, c.agentview_topic, qos_profile_sensor_data),
-                "wrist": node.create_publisher(Image, c.wrist_topic, qos_profile_sensor_data)}
+    topic = {"agentview": c.agentview_topic, "wrist": c.wrist_topic}
+    if cameras is None:
+        pubs = {cam: node.create_publisher(Image, topic[cam], qos_profile_sensor_data) for cam in topic}
     else:
-        cam_msgs = {cam: camera_messages(frames[cam], camera, camera_format) for cam in ("agentview", "wrist")}
-        topic = {"agentview": c.agentview_topic, "wrist": c.wrist_topic}
-        if camera_format == "jpeg":
-            pubs = {cam: node.create_publisher(CompressedImage, topic[cam] + "/compressed", qos_profile_sensor_data)
-                    for cam in topic}
-        elif not camera_reliable:
-            pubs = {cam: node.create_publisher(Image, topic[cam], qos_profile_sensor_data) for cam in topic}
-        else:
-            qos = QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-            pubs = {cam: node.create_publisher(Image, topic[cam], qos) for cam in topic}
+        cam_msgs = {cam: camera_messages(frames[cam], *cameras[cam]) for cam in topic}
+        reliable = QoSProfile(depth=RELIABLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        pubs = {}
+        for cam in topic:
+            if cameras[cam][1] not in RAW_FORMATS:
+                pubs[cam] = node.create_publisher(CompressedImage, topic[cam] + "/compressed", qos_profile_sensor_data)
+            else:
+                pubs[cam] = node.create_publisher(Image, topic[cam], reliable if camera_reliable else qos_profile_sensor_data)
+    joint_state(frames["proprio"][0], 0, joint_layout)  # an unknown layout fails here, before any traffic
     pubs["joint_states"] = node.create_publisher(JointState, c.joint_states_topic, qos_profile_sensor_data)
     received: dict[int, int] = {}  # obs stamp -> receive time (ns)
     diagnostics: dict[str, str] = {}
@@ -195,8 +215,7 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
                     m = cam_msgs[cam][i % len(cam_msgs[cam])]
                     m.header.stamp = convert.ns_to_stamp(stamp)
                     pubs[cam].publish(m)
-            pubs["joint_states"].publish(convert.arrays_to_joint_state(frames["proprio"][k][:7],
-                                                                       frames["proprio"][k][7:], stamp))
+            pubs["joint_states"].publish(joint_state(frames["proprio"][k], stamp, joint_layout))
             if time.monotonic() >= t_measure:
                 sent_stamps.append(stamp)
             if i % 20 == 0:

@@ -57,3 +57,14 @@ def test_proprio_problem_names_step_and_dtype():
     msg = proprio_problem(p, rows)
     assert msg.startswith("step 3: gripper[1] = 1e+38 is not finite in float32")
     assert proprio_problem(p, np.full(9, 1e6)) is None  # large, but survives normalisation
+
+
+@pytest.mark.parametrize("part, value", [("ssm", float("nan")), ("conv", float("inf")), ("ssm", float("-inf"))])
+def test_state_problem_names_the_longhorn_layer(part, value):
+    """All layers are checked in one pass; a bad value is still reported with its layer."""
+    p = _policy("robossm")
+    _, s = p.step(_obs(p, np.zeros(9), 0), p.initial_state())
+    assert state_problem(s) is None
+    last = len(s.backbone.ssm) - 1
+    getattr(s.backbone, part)[last].view(-1)[-1] = value
+    assert state_problem(s) == f"the Longhorn state of layer {last} is not finite"

@@ -76,10 +76,58 @@ def test_latency_bench_with_robot_sized_cameras(ros_install, tiny_checkpoint, pr
     res = subprocess.run(cmd, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads(out.read_text())
-    assert set(data["conversion"]) >= {"bgr8", "jpeg"} and data["conversion"]["bgr8"]["ms_p50"] > 0
+    assert set(data["conversion"]) >= {"640x480_bgr8", "640x480_jpeg"} and data["conversion"]["640x480_bgr8"]["ms_p50"] > 0
     for fmt in ("bgr8", "jpeg"):
         lat = data[f"latency_lockstep_640x480_{fmt}"]
-        assert lat["camera"]["format"] == fmt and lat["camera"]["reliability"] == "best_effort"
+        assert {c["format"] for c in lat["cameras"].values()} == {fmt}
+        assert {c["reliability"] for c in lat["cameras"].values()} == {"best_effort"}
         assert lat["actions_received"] >= 0.9 * lat["observations_sent"] > 0, lat
         assert float(lat["node_diagnostics"]["agentview_convert_ms_p50"]) > 0
     assert "node conversion (640x480 jpeg)" in res.stdout
+
+
+def test_latency_bench_as_a_robot_style_client(ros_install, tiny_checkpoint, prompt_bags, tmp_path):
+    """--camera-setup and --joint-layout robot: a 320x240 rgba8 raw agentview and a 400x300 PNG wrist camera,
+    joint states reordered with extra joints; every observation is answered (the node matches joints by
+    name and decodes both formats)."""
+    out = tmp_path / "lat_robot.json"
+    rc = main(["--checkpoint", str(tiny_checkpoint), "--bags", *map(str, prompt_bags), "--prefill-counts",
+               "--prompt-demos", "1", "--modes", "lockstep", "--duration", "1.5", "--camera-setup",
+               "agentview=320x240:rgba8", "wrist=400x300:png", "--joint-layout", "robot", "--conversion-frames", "10",
+               "--install", str(ros_install), "--json", str(out)])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    assert set(data["conversion"]) == {"image_size", "320x240_rgba8", "400x300_png"}
+    lat = data["latency_lockstep_agentview_320x240_rgba8_wrist_400x300_png"]
+    assert lat["cameras"]["agentview"] == {"height": 240, "width": 320, "format": "rgba8", "reliability": "reliable"}
+    assert lat["cameras"]["wrist"]["format"] == "png" and lat["cameras"]["wrist"]["reliability"] == "best_effort"
+    assert lat["joint_layout"] == "robot"
+    assert lat["actions_received"] >= 0.9 * lat["observations_sent"] > 0, lat
+
+
+@pytest.mark.parametrize("items, problem", [
+    (["agentview=640x480:rgba8", "agentview=640x480:png"], "each of agentview and wrist once"),
+    (["agentview=640x480:tiff", "wrist=640x480:png"], "FORMAT one of"),
+    (["agentview=640x480:rgba8", "wrist=0x480:png"], "1..8192 pixels a side"),
+    (["agentview=640:rgba8", "wrist=640x480:png"], "must be WxH"),
+])
+def test_camera_setup_errors_name_the_option(items, problem):
+    from robossm_ros.bench.ros_latency import parse_camera_setup
+
+    with pytest.raises(ValueError, match=problem) as exc:
+        parse_camera_setup(items)
+    assert "--camera-setup" in str(exc.value)
+
+
+def test_robot_joint_layout_reorders_and_adds_joints():
+    from robossm_ros.nodes import convert
+    from robossm_ros.ros.camera_spec import EXTRA_JOINTS
+    from robossm_ros.ros.latency_probe import joint_state
+    import numpy as np
+
+    proprio = np.arange(9, dtype=np.float64) / 10
+    msg = joint_state(proprio, 5, "robot")
+    assert list(msg.name[:len(EXTRA_JOINTS)]) == list(EXTRA_JOINTS) and len(msg.name) == 13
+    assert list(msg.name[len(EXTRA_JOINTS):]) != list(convert.wire_contract().joint_names)
+    jp, gr = convert.joint_state_to_arrays(msg, "joint_states")
+    assert np.array_equal(np.concatenate([jp, gr]), proprio)
