@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from robossm_ros.sim.libero_env import LiberoEnv
-from robossm_ros.sim.render_detail import RASTERIZER_THREADS, RENDER_DETAILS
+from robossm_ros.sim.render_detail import RASTERIZER_THREADS, RENDER_DETAILS, RENDER_REVISION
 
 SPEED_SCENE = ("libero_object", "pick_up_the_cream_cheese_and_place_it_in_the_basket", 3)
 FIDELITY_SCENES = (
@@ -125,7 +125,8 @@ def speed_rows(sizes: list[int], steps: int, rounds: int, scene=SPEED_SCENE) -> 
         for proc in procs.values():
             proc.wait(timeout=60)
     suite, task, _ = scene
-    return [{"renderer": d, "rasterizer": r, "image_size": s, "cameras": len(CAMERAS), "scene": f"{suite}/{task}",
+    return [{"renderer": d, "render_revision": RENDER_REVISION[d], "rasterizer": r, "image_size": s,
+             "cameras": len(CAMERAS), "scene": f"{suite}/{task}",
              "step_ms": _median_ms(times[(r, d, s)]["step"]), "render_ms": _median_ms(times[(r, d, s)]["render"]),
              "physics_ms": _median_ms(times[(r, d, s)]["physics"]), "faces_drawn": faces[(r, d, s)]}
             for r, d, s in keys]
@@ -171,7 +172,8 @@ def fidelity(scenes=FIDELITY_SCENES, every: int = 6, picture: Path | None = None
 
         picture.parent.mkdir(parents=True, exist_ok=True)
         imageio.imwrite(picture, np.concatenate(strips, axis=0).repeat(3, 0).repeat(3, 1))
-    return {"pixel_mad": round(float(all_d.mean()), 3), "pixel_p99": float(np.percentile(all_d, 99)),
+    return {"render_revision": {d: RENDER_REVISION[d] for d in RENDER_DETAILS},
+            "pixel_mad": round(float(all_d.mean()), 3), "pixel_p99": float(np.percentile(all_d, 99)),
             "frames": int(all_d.shape[0]), "cameras": len(CAMERAS), "scenes": len(scenes), "per_scene": per_scene}
 
 

@@ -226,14 +226,18 @@ def generation_of(meta: dict | None) -> dict:
     return value if isinstance(value, dict) else {}
 
 
-def bag_render_detail(path: str | Path) -> str:
-    """The renderer recorded in a bag's metadata.yaml ("" if none, or for a bare .mcap).
+def bag_render_detail(path: str | Path) -> tuple[str, int | None]:
+    """The renderer recorded in a bag's metadata.yaml ("" if none, or for a bare .mcap) and its revision,
+    as the bag's generation record names it (None if it does not; see
+    robossm_ros.sim.render_detail.RENDER_REVISION).
 
     Raises:
         BagError: not a bag, or its metadata.yaml is invalid.
     """
     loc = bag_location(Path(path))
-    return render_detail_of(_load_metadata(loc) if loc.is_dir() else None)
+    meta = _load_metadata(loc) if loc.is_dir() else None
+    revision = generation_of(meta).get("render_revision")
+    return render_detail_of(meta), revision if isinstance(revision, int) and not isinstance(revision, bool) else None
 
 
 def info_with_metadata(info: EpisodeInfo, meta: dict | None) -> EpisodeInfo:

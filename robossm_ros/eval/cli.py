@@ -32,6 +32,7 @@ from robossm_ros.eval.protocol import Point, ResultsFile
 from robossm_ros.eval.runner import bags_by_task, evaluate
 from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info
 from robossm_ros.sim import suites
+from robossm_ros.sim.render_detail import render_record
 
 
 @dataclass(frozen=True)
@@ -209,7 +210,8 @@ def _evaluate(cfg: EvalConfig, plan: presets.Preset, out: Path):
                         for seed in cfg.seeds:
                             points.append(Point(label, ckpt, cfg.suite, task, n, a, g, seed))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(asdict(cfg) | {"tasks": tasks}, indent=1, default=str))
+    (out / "config.json").write_text(json.dumps(asdict(cfg) | render_record(cfg.render_detail) | {"tasks": tasks}, indent=1,
+                                                  default=str))
     return _run_points(cfg, points, out / "episodes.jsonl")
 
 
@@ -241,7 +243,7 @@ def _evaluate_swap(cfg: EvalConfig, preset: presets.Preset, out: Path, tasks: li
     out.mkdir(parents=True, exist_ok=True)
     _warn_used_inits(res_path, index)
     (out / "config.json").write_text(json.dumps(
-        asdict(cfg) | {"tasks": tasks, "pairs": pairs, "prompt_demos": ns,
+        asdict(cfg) | render_record(cfg.render_detail) | {"tasks": tasks, "pairs": pairs, "prompt_demos": ns,
                        "episode_init_states": {t: sorted(set(v)) for t, v in inits.items()}}, indent=1, default=str))
     return _run_points(cfg, points, res_path, plan)
 

@@ -25,7 +25,7 @@ from robossm_ros.eval.rollout import run_episode
 from robossm_ros.eval.video import write_video
 from robossm_ros.models.checkpoint import checkpoint_digest, checkpoint_image_size, load_policy
 from robossm_ros.sim.libero_env import LiberoEnv
-from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail
+from robossm_ros.sim.render_detail import RENDER_DETAIL, check_render_detail, render_record
 from robossm_ros.sim.scene_tasks import parse_scene_task, target_of
 from robossm_ros.workers import die_with_parent
 from robossm_ros.models.conditioning import prompt_state, task_language
@@ -227,7 +227,7 @@ def evaluate(points: list[Point], bag_root: str | Path, results: str | Path, epi
         if point.checkpoint not in ckpt_hash:
             ckpt_hash[point.checkpoint] = checkpoint_digest(point.checkpoint)[:16]
         extra = {"checkpoint_sha256": ckpt_hash[point.checkpoint], "prompt_bags": [Path(p).name for p in prompt],
-                 "render_detail": render_detail}
+                 **render_record(render_detail)}
         if point.prompt_task:  # a prompt swap: whose demonstrations the prompt was, and that task's object
             extra.update(prompt="right" if point.prompt_task == point.task else "wrong",
                          prompt_target=target_of(point.prompt_task),

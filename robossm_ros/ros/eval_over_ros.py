@@ -41,7 +41,7 @@ from robossm_ros.models.conditioning import prompt_state, task_language
 from robossm_ros.ros.launcher import Launcher
 from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv
-from robossm_ros.sim.render_detail import render_detail_option
+from robossm_ros.sim.render_detail import render_detail_option, render_record
 from robossm_ros.sim.suites import DEFAULT_SUITE
 
 from robossm_ros.data.policy_io import MODES
@@ -196,7 +196,7 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
                 # at once, as the in-process evaluation does: a run killed later keeps this episode
                 append_jsonl(episodes_path, {"how": "ros", "task": task, "checkpoint": cfg.checkpoint,
                                              "prompt": bags, "mode": cfg.mode, "gamma": cfg.gamma,
-                                             "render_detail": cfg.render_detail, **out})
+                                             **render_record(cfg.render_detail), **out})
                 progress(f"episode {k + 1}/{cfg.episodes} init {init}: success={out['success']} "
                          f"steps={out['steps']} ({out['wall_s']:.1f} s)")
             orch.finish()  # deactivate, then shut the policy node down (it exits)
@@ -254,7 +254,7 @@ class _ActionDigest:
 def _record(cfg: OverRosConfig, task: str, bags: list[str], outcomes: list[dict], how: str) -> dict[str, Any]:
     n = len(outcomes)
     return {
-        "how": how, "config": asdict(cfg), "task": task, "prompt": bags,
+        "how": how, "config": asdict(cfg) | render_record(cfg.render_detail), "task": task, "prompt": bags,
         "success_rate": sum(bool(o["success"]) for o in outcomes) / n,
         "mean_score": sum(float(o["score"]) for o in outcomes) / n,
         "episodes": outcomes,

@@ -17,6 +17,7 @@ from robossm_ros.config import add_options, build, option
 from robossm_ros.sim import suites
 from robossm_ros.sim.demos import (GenerateConfig, RatesConfig, expert_rates, format_generate_table,
                                    format_rates_table, generate)
+from robossm_ros.sim.render_detail import render_record
 
 
 @dataclass
@@ -66,7 +67,7 @@ def _generate(args) -> int:
     if output.json:
         _write_json(output.json, {"suite": cfg.suite, "wall_s": wall, "workers": cfg.workers,
                                 "image_size": cfg.image_size, "seed": cfg.seed,
-                                "render_detail": cfg.render_detail, "action_noise": cfg.action_noise,
+                                **render_record(cfg.render_detail), "action_noise": cfg.action_noise,
                                 "noise_schedule": cfg.noise_schedule, "hold_jitter": cfg.hold_jitter,
                                 "tasks": [_row(s) for s in stats]})
     short = [s.task for s in stats if s.existing + s.written < cfg.per_task]

@@ -39,7 +39,7 @@ from robossm_ros.sim import suites as _suites
 from robossm_ros.resources import data_root
 from robossm_ros.sim.action_noise import ARM_DIMS, NOISE_SCHEDULES, ActionNoise
 from robossm_ros.sim.libero_env import SAMPLED_SCENE_BASE, LiberoEnv  # cheap: libero loads on first env
-from robossm_ros.sim.render_detail import RENDER_DETAIL, render_detail_option
+from robossm_ros.sim.render_detail import RENDER_DETAIL, RENDER_REVISION, render_detail_option
 from robossm_ros.workers import die_with_parent
 
 LIBERO_INIT_STATES = 50
@@ -242,7 +242,8 @@ class StepRecorder:
             info=EpisodeInfo(suite=suite, task=env.task_name, language=env.language,
                              init_state_index=int(init_state_index), success=bool(success),
                              render_detail=env.render_detail if env.cameras else "",
-                             generation=dict(generation or {})),
+                             generation=dict(generation or {}) | (
+                                 {"render_revision": RENDER_REVISION[env.render_detail]} if env.cameras else {})),
             object_poses=ObjectPoses(self.object_names, np.stack(self.poses)),
         ).validate(source=f"{suite}/{env.task_name}/demo_{init_state_index:03d}")
 

@@ -14,9 +14,11 @@ It fixes the conventions once, here:
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
 import io
 import os
+import weakref
 from typing import Any
 
 import numpy as np
@@ -29,6 +31,21 @@ from robossm_ros.sim.scene_tasks import bddl_path, layout_of, parse_scene_task
 
 # LIBERO's camera names for the project's two cameras ("agentview", "wrist").
 _LIBERO_CAMERAS = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
+_BUILT: "weakref.WeakSet[LiberoEnv]" = weakref.WeakSet()  # envs holding a simulator (and a GL context)
+
+
+def _close_built() -> None:
+    """At exit, free every env's GL context while EGL is still up: robosuite terminates the EGL display in
+    an exit handler of its own, and a context freed after that (a worker's cached env, collected at
+    interpreter teardown) printed an EGLError traceback from ``__del__``."""
+    for env in list(_BUILT):
+        env.close()
+
+
+def _close_before_egl_terminates() -> None:
+    # exit handlers run last registered first: re-register after robosuite's (made with the first context)
+    atexit.unregister(_close_built)
+    atexit.register(_close_built)
 SETTLE_ACTION = np.array([0.0] * 6 + [-1.0])  # hold still, gripper open
 SAMPLED_SCENE_BASE = 1000  # scene indices from here on are drawn by LIBERO's placement sampler
 
@@ -204,6 +221,8 @@ class LiberoEnv:
         )
         with _quiet():
             self._env = ControlEnv(**kwargs)
+        _BUILT.add(self)
+        _close_before_egl_terminates()
         self._apply_render_detail()
         if self.cameras and not self._render:
             self.set_rendering(False)

@@ -7,7 +7,10 @@ pixels. ``render_detail`` picks what the cameras draw:
 
 - ``full``: every mesh as shipped;
 - ``fast``: each visual mesh simplified once to a geometric error of at most :data:`MAX_ERROR_M`
-  (0.4 mm, below a pixel of the wrist camera at grasp distance), texture seams kept.
+  (0.4 mm, below a pixel of the wrist camera at grasp distance), texture seams kept; a smooth-shaded
+  mesh that this cannot halve because its normal seams pin its vertices (the woven basket: 71k corners
+  on 33k positions) is simplified again with those seams welded, to at most :data:`WELDED_MAX_ERROR_M`
+  (0.2 mm), each new corner taking the stored normal at its position nearest its face's.
 
 What ``fast`` touches, and what it leaves alone:
 
@@ -15,8 +18,10 @@ What ``fast`` touches, and what it leaves alone:
   the compiled model's physics (masses, inertias, contacts) are untouched, so a trajectory is the
   same bit for bit under either setting (``tests/sim/test_render_detail.py``);
 - not the meshes on the bodies that carry a rendered camera (the gripper seen by the wrist camera at
-  a few cm, always in view) and not a mesh the simplifier cannot halve within the error (fine detail
-  that is really there, e.g. the woven basket: decimating it flips which strand a pixel shows);
+  a few cm, always in view) and not a mesh neither pass reduces enough (:data:`MIN_SAVING`,
+  :data:`WELDED_MIN_SAVING`); the second pass's error is small because the basket's strands are
+  thinner than a pixel: each collapse flips which strand or hole a pixel shows (0.2 mm adds ~0.4
+  levels to a basket scene's mean difference, 0.4 mm ~0.9; ``robossm bench sim``);
 - the reduction is written into the compiled model's render arrays of those meshes (faces, their
   normal and texture-coordinate indices, normals) and uploaded to the offscreen GL context; no
   new vertex is made (the simplifier keeps a subset of the original vertices, each with its own
@@ -53,18 +58,28 @@ RENDER_DETAILS = ("full", "fast")
 RENDER_DETAIL = "fast"
 """The default for demos, evaluation and the sim bridge: ``fast`` matches ``full`` to less than a 1 mm
 move of every object (``robossm bench sim``; README "Rendering")."""
+RENDER_REVISION = {"full": 1, "fast": 2}
+"""Which meshes each setting draws, by revision, recorded next to the setting (results configs and
+episodes, demo bags' generation record, checkpoints' training config: :func:`render_record`), so a
+number says what made its images. ``fast`` 1 (records before 2026-12-24's second pass, which say no
+revision): one pass, the woven basket, a bowl and a mug whole; 2: the seam-welded second pass too."""
 MAX_ERROR_M = 0.0004
 """Largest geometric error of a reduced mesh (m). The wrist camera at 64 px sees ~1.2 mm per pixel at
 5 cm, the agentview ~15 mm at the table."""
 MIN_SAVING = 0.5
 """A mesh is reduced only if that removes at least this fraction of its faces."""
+WELDED_MAX_ERROR_M = 0.0002
+"""Largest geometric error of the second pass (a smooth mesh with its normal seams welded), m."""
+WELDED_MIN_SAVING = 0.2
+"""The second pass's reduction is kept only if it removes at least this fraction of the faces."""
 MIN_FACES = 300
 """Meshes with fewer faces are left as they are (nothing to win)."""
 MAX_EDGE_M = 0.25
 """No reduced face may have an edge longer than this (or than the mesh's longest, if that is longer).
 MuJoCo lights per vertex (Gouraud): a table top re-triangulated into a few large faces under a spot
 light is shaded differently, although its shape is the same."""
-_ALGORITHM = "weld-pos-uv(-normal)+meshopt_simplify+nearest-stored-normal-maxedge-v3"  # part of every cache key
+_ALGORITHM = "weld-pos-uv(-normal)+meshopt_simplify+nearest-stored-normal-maxedge-v3+welded-smooth-pass-v1"
+"""Part of every cache key: what the reduction does."""
 
 
 RASTERIZER_THREADS = "0"
@@ -79,6 +94,11 @@ def configure_rasterizer() -> str:
     env wrapper calls it before it imports LIBERO.
     """
     return os.environ.setdefault("LP_NUM_THREADS", RASTERIZER_THREADS)
+
+
+def render_record(detail: str) -> dict:
+    """``{"render_detail": detail, "render_revision": n}``: how records name what the cameras drew."""
+    return {"render_detail": check_render_detail(detail), "render_revision": RENDER_REVISION[detail]}
 
 
 def render_detail_option(recorded: str):
@@ -116,7 +136,8 @@ class MeshArrays:
 
     def key(self) -> str:
         """The cache key: these arrays and every setting that shapes the reduction."""
-        h = hashlib.sha1(f"{_ALGORITHM}|{MAX_ERROR_M}|{MIN_SAVING}|{MIN_FACES}|{MAX_EDGE_M}".encode())
+        h = hashlib.sha1(f"{_ALGORITHM}|{MAX_ERROR_M}|{MIN_SAVING}|{MIN_FACES}|{MAX_EDGE_M}|{WELDED_MAX_ERROR_M}|"
+                         f"{WELDED_MIN_SAVING}".encode())
         for a in (self.vert, self.normal, self.texcoord, self.face, self.facenormal, self.facetexcoord):
             h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
         return h.hexdigest()
@@ -154,20 +175,39 @@ def _simplify(indices: np.ndarray, positions: np.ndarray, max_error: float) -> n
 
 
 def reduce_mesh(mesh: MeshArrays, max_error: float = MAX_ERROR_M) -> Reduction | None:
-    """Simplify one visual mesh within ``max_error`` metres, keeping its texture seams.
+    """Simplify one visual mesh: within ``max_error`` metres keeping its texture seams (and a smooth
+    mesh's normal seams); failing that, a smooth mesh within :data:`WELDED_MAX_ERROR_M` with its normal
+    seams welded.
 
-    The corners are welded where they share a position and a texture coordinate (and, for a
-    smooth-shaded mesh, a normal), so that meshoptimizer sees an indexed mesh whose only seams are
-    real ones and keeps them. Output corners are original corners: their position and texture
+    The corners are welded where they share a position and a texture coordinate (and, in the first
+    pass, for a smooth-shaded mesh, a normal), so that meshoptimizer sees an indexed mesh whose only
+    seams are the ones to keep. Output corners are original corners: their position and texture
     coordinate are the original ones. Normals: a new face of a flat-shaded mesh (each face's corners
     carry its own normal, as LIBERO's scanned objects and the Panda's links do) takes the stored normal
     nearest its own direction among the original faces at its corners (an unchanged face: its own);
-    a smooth-shaded mesh keeps its corners' normals.
+    a smooth-shaded mesh keeps its corners' normals (second pass: each corner the stored normal at its
+    position nearest its new face's direction).
 
     Returns:
-        the reduction, or None when the mesh is small, would not lose :data:`MIN_SAVING` of its faces,
-        or would get a face with an edge longer than :data:`MAX_EDGE_M`.
+        the reduction, or None when the mesh is small, or neither pass would lose enough of its faces
+        (:data:`MIN_SAVING`, :data:`WELDED_MIN_SAVING`) without a face with an edge longer than
+        :data:`MAX_EDGE_M`.
     """
+    r = _reduce(mesh, max_error, weld_normals=False)
+    if r is None and len(mesh.face) >= MIN_FACES and not _flat(mesh):
+        r = _reduce(mesh, WELDED_MAX_ERROR_M, weld_normals=True)
+    return r
+
+
+def _flat(mesh: MeshArrays) -> bool:
+    """Whether the mesh is flat-shaded: (nearly) every corner carries its face's own normal."""
+    V, F = mesh.vert, mesh.face.astype(np.int64)
+    geometric = _unit(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]))
+    return bool(np.percentile((mesh.normal[mesh.facenormal.astype(np.int64)] * geometric[:, None, :]).sum(-1), 1) > 0.999)
+
+
+def _reduce(mesh: MeshArrays, max_error: float, weld_normals: bool) -> Reduction | None:
+    """One pass of :func:`reduce_mesh` (``weld_normals``: the second pass, for a smooth mesh)."""
     nf = len(mesh.face)
     if nf < MIN_FACES:
         return None
@@ -176,18 +216,17 @@ def reduce_mesh(mesh: MeshArrays, max_error: float = MAX_ERROR_M) -> Reduction |
     FN = mesh.facenormal.astype(np.int64)
     corner_pos = F.ravel()
     P = V[corner_pos]  # (3 nf, 3) corner positions
-    geometric = _unit(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]))
-    flat = bool(np.percentile((mesh.normal[FN] * geometric[:, None, :]).sum(-1), 1) > 0.999)
+    flat = _flat(mesh)
     key = [P]
     if mesh.texcoord is not None:
         key.append(mesh.texcoord[mesh.facetexcoord.ravel()])
-    if not flat:
+    if not flat and not weld_normals:
         key.append(mesh.normal[FN.ravel()])
     _, first, welded = np.unique(_rows(np.hstack(key)), return_index=True, return_inverse=True)
     welded = welded.ravel()
     new = _simplify(welded.astype(np.uint32), np.ascontiguousarray(P[first], dtype=np.float32), max_error)
     k = len(new)
-    if k == 0 or k > (1.0 - MIN_SAVING) * nf:
+    if k == 0 or k > (1.0 - (WELDED_MIN_SAVING if weld_normals else MIN_SAVING)) * nf:
         return None
     corner = first[new]  # (k, 3) original corner of each new corner
     face = corner_pos[corner].astype(np.int32)
@@ -210,7 +249,8 @@ def reduce_mesh(mesh: MeshArrays, max_error: float = MAX_ERROR_M) -> Reduction |
         normals[same] = mesh.normal[FN[order[at[same]], 0]]
         facenormal = np.repeat(np.arange(k, dtype=np.int32)[:, None], 3, axis=1)
     else:
-        used, compact = np.unique(FN.ravel()[corner].ravel(), return_inverse=True)
+        chosen = _closest_corner_normals(mesh, P, face, corner) if weld_normals else FN.ravel()[corner]
+        used, compact = np.unique(chosen.ravel(), return_inverse=True)
         normals = mesh.normal[used]
         facenormal = compact.reshape(k, 3).astype(np.int32)
     if len(normals) > len(mesh.normal):  # cannot happen for MuJoCo's meshes; keep the mesh if it does
@@ -224,6 +264,26 @@ def _longest_edge(V: np.ndarray, face: np.ndarray) -> float:
     return float(np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2).max())
 
 
+def _candidates(P: np.ndarray, corner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each new corner (``corner``: original corner indices, any shape), every original corner at
+    the same position: (which new corner, flat index) and (that original corner) as two aligned arrays."""
+    _, pid = np.unique(_rows(P), return_inverse=True)  # corner -> position id
+    pid = pid.ravel()
+    by_pid = np.argsort(pid, kind="stable")
+    starts = np.searchsorted(pid[by_pid], np.arange(int(pid.max()) + 2))
+    cp = pid[corner.ravel()]
+    count = starts[cp + 1] - starts[cp]
+    which = np.repeat(np.arange(corner.size), count)
+    offset = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    return which, by_pid[starts[cp][which] + offset]
+
+
+def _best_per(group: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """Index (into ``group``/``score``) of the highest score of each group (groups 0..n-1, all present)."""
+    rank = np.lexsort((score, group))
+    return rank[np.r_[np.flatnonzero(np.diff(group[rank])), len(rank) - 1]]
+
+
 def _closest_original_normals(mesh: MeshArrays, P: np.ndarray, face: np.ndarray, corner: np.ndarray) -> np.ndarray:
     """For each new face of a flat-shaded mesh, the original face normal closest to its own direction,
     among the original faces that touch its corners' positions.
@@ -231,26 +291,28 @@ def _closest_original_normals(mesh: MeshArrays, P: np.ndarray, face: np.ndarray,
     A flat-shaded mesh's stored normals need not be its faces' exact geometric normals (a table top's
     are all one vector); copying the nearest stored one keeps a re-triangulated plane shaded as before.
     """
-    V, F = mesh.vert, mesh.face
-    k = len(face)
+    V = mesh.vert
     own = _unit(np.cross(V[face[:, 1]] - V[face[:, 0]], V[face[:, 2]] - V[face[:, 0]]))  # (k, 3)
     stored = mesh.normal[mesh.facenormal[:, 0]]  # (nf, 3): flat, so corner 0 speaks for the face
-    _, pid = np.unique(_rows(P), return_inverse=True)  # corner -> position id
-    pid = pid.ravel()
-    by_pid = np.argsort(pid, kind="stable")
-    starts = np.searchsorted(pid[by_pid], np.arange(int(pid.max()) + 2))
-    cp = pid[corner.ravel()]  # (3k,) position id of each new corner
-    count = starts[cp + 1] - starts[cp]
-    which = np.repeat(np.arange(3 * k), count)  # new corner of each candidate
-    offset = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-    candidate = by_pid[starts[cp][which] + offset] // 3  # an original face at that corner
+    which, cand = _candidates(P, corner)
+    candidate = cand // 3  # an original face at that corner
     new_face = which // 3
-    score = (stored[candidate] * own[new_face]).sum(1)
-    rank = np.lexsort((score, new_face))
-    last = np.r_[np.flatnonzero(np.diff(new_face[rank])), len(rank) - 1]  # best candidate per new face
+    best = _best_per(new_face, (stored[candidate] * own[new_face]).sum(1))  # best candidate per new face
     out = own.copy()
-    out[new_face[rank][last]] = stored[candidate[rank][last]]
+    out[new_face[best]] = stored[candidate[best]]
     return out
+
+
+def _closest_corner_normals(mesh: MeshArrays, P: np.ndarray, face: np.ndarray, corner: np.ndarray) -> np.ndarray:
+    """For each corner of each new face of a smooth mesh whose normal seams were welded, the index of
+    the stored normal, among the original corners at its position, nearest the new face's direction:
+    a crease stays a crease on the side each face lies on. Returns (k, 3) indices into ``mesh.normal``."""
+    V = mesh.vert
+    own = _unit(np.cross(V[face[:, 1]] - V[face[:, 0]], V[face[:, 2]] - V[face[:, 0]]))  # (k, 3)
+    which, cand = _candidates(P, corner)
+    FN = mesh.facenormal.ravel()
+    best = _best_per(which, (mesh.normal[FN[cand]] * own[which // 3]).sum(1))
+    return FN[cand[best]].reshape(corner.shape)
 
 
 # ----------------------------------------------------------------------------- cache

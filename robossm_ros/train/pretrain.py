@@ -99,7 +99,7 @@ class EncoderPretrainer:
         if self.cache.object_pos is None:
             raise ValueError(f"stage encoder: no bag under {cfg.bags} records object poses (/object_poses); "
                              "regenerate the demos with robossm demos generate")
-        self.train_eps, self.val_eps, self.render_details, self.stats = run_episodes(self.cache, cfg)
+        self.train_eps, self.val_eps, self.renderer, self.stats = run_episodes(self.cache, cfg)
         torch.manual_seed(cfg.seed)
         self.device = torch.device(cfg.device)
         self.policy = untrained_policy(cfg).to(self.device)
@@ -176,7 +176,7 @@ class EncoderPretrainer:
             print(f"[train] resumed {self.out} at epoch {self.epoch}, step {self.step}", flush=True)
 
     def _save(self, metrics: dict) -> None:
-        extra = {"train_config": recorded_config(self.cfg) | {"render_detail": self.render_details},
+        extra = {"train_config": recorded_config(self.cfg) | self.renderer,
                  "stage": "encoder", "epoch": self.epoch, "step": self.step, "metrics": metrics,
                  "train_tasks": sorted({self.cache.episodes[i].task for i in self.train_eps}),
                  "cache_fingerprint": self.cache.fingerprint}

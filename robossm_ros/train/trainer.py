@@ -62,17 +62,20 @@ def split_episodes(cache, tasks: list[str], val_demos: int) -> tuple[list[int], 
     return train, val
 
 
-def run_episodes(cache, cfg: TrainConfig) -> tuple[list[int], list[int], list[str], dict]:
+def run_episodes(cache, cfg: TrainConfig) -> tuple[list[int], list[int], dict, dict]:
     """A run's data: its training and validation episodes (:func:`split_episodes` over ``cfg.tasks``, or every
-    task of the cache), the simulator renderers that made their images (bag metadata; "" = not recorded) and
+    task of the cache), the simulator renderers that made their images (bag metadata: ``{"render_detail":
+    [...], "render_revision": [...]}``, "" = not recorded, no revision = fast's first) and
     the normalisation statistics, from the training episodes only (std floored: a constant axis would
     divide by zero)."""
     train, val = split_episodes(cache, cfg.tasks or cache.tasks, cfg.val_demos)
-    render_details = sorted({bag_render_detail(cache.episodes[i].bag) for i in train + val})
+    renderers = {bag_render_detail(cache.episodes[i].bag) for i in train + val}
+    renderer = {"render_detail": sorted({d for d, _ in renderers}),
+                "render_revision": sorted({r for _, r in renderers if r is not None})}
     stats = normalization_from_arrays([cache.frames(i)["proprio"] for i in train],
                                       [cache.frames(i)["actions"] for i in train],
                                       sources=[cache.episodes[i].bag for i in train])
-    return train, val, render_details, stats
+    return train, val, renderer, stats
 
 
 def trainable_parameters(policy) -> list:
@@ -157,7 +160,7 @@ class Trainer:
             dist.barrier()
         if self.rank != 0:
             self.cache = build_cache(cfg.bags, cache_dir, cfg.image_size, quiet=True)
-        self.train_eps, self.val_eps, self.render_details, self.stats = run_episodes(self.cache, cfg)
+        self.train_eps, self.val_eps, self.renderer, self.stats = run_episodes(self.cache, cfg)
         language = None
         if cfg.language:
             language_fn = language_fn or embed_tasks
@@ -232,7 +235,7 @@ class Trainer:
         """Write the checkpoint (weights, config, optimiser) to last.tmp, then swap it in for last."""
         if self.rank != 0:
             return
-        extra = {"train_config": recorded_config(self.cfg) | {"render_detail": self.render_details},
+        extra = {"train_config": recorded_config(self.cfg) | self.renderer,
                  "train_prompt_demos": self.cfg.prompt_demos,
                  "epoch": self.epoch, "step": self.step, "metrics": metrics,
                  "train_tasks": sorted({self.cache.episodes[i].task for i in self.train_eps}),

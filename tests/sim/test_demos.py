@@ -6,6 +6,7 @@ import pytest
 
 from robossm_ros.sim import demos
 from robossm_ros.sim.demos import AttemptResult, GenerateConfig
+from robossm_ros.sim.render_detail import RENDER_REVISION
 
 TASK = "pick_up_the_butter_and_place_it_in_the_basket"
 OTHER = "pick_up_the_milk_and_place_it_in_the_basket"
@@ -278,4 +279,6 @@ def test_noisy_demo_records_the_clean_expert_action(tmp_path):
     ep = read_episode(demos.demo_path(tmp_path, "libero_object", TASK, 0))
     np.testing.assert_array_equal(ep.actions, rollout.actions)  # the labels: the clean expert actions
     assert ep.info.generation == {"expert_seed": 0, "action_noise_sigma": 0.3, "action_noise_max": 0.3,
-                                  "noise_schedule": "constant", "noise_dims": 6, "hold_jitter": 6}
+                                  "noise_schedule": "constant", "noise_dims": 6, "hold_jitter": 6,
+                                  "render_revision": RENDER_REVISION["fast"]}
+    assert ep.info.render_detail == "fast"

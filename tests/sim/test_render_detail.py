@@ -50,6 +50,30 @@ def test_a_flat_textured_soup_reduces_and_keeps_its_seam():
     np.testing.assert_allclose(r.normal[r.facenormal], np.broadcast_to([0, 0, 1], (len(r.face), 3, 3)), atol=1e-6)
 
 
+def test_a_smooth_mesh_pinned_by_normal_seams_takes_the_second_pass():
+    """Every position of this smooth-shaded grid carries two normals (up, and tilted 10 degrees): with its
+    normal seams kept nothing can collapse, as with the woven basket; welded, it reduces, and each new
+    corner takes the stored normal nearest its face's direction (up)."""
+    grid = textured_grid(seam_at=None, side=0.15)
+    up, tilted = np.array([0, 0, 1], np.float32), np.array([np.sin(0.17), 0, np.cos(0.17)], np.float32)
+    normal = np.where((np.arange(len(grid.normal)) % 2 == 0)[:, None], up, tilted).astype(np.float32)
+    mesh = R.MeshArrays(grid.vert, normal, grid.texcoord, grid.face, grid.facenormal, grid.facetexcoord)
+    assert R._reduce(mesh, R.MAX_ERROR_M, weld_normals=False) is None  # the seams pin every vertex
+    r = R.reduce_mesh(mesh)
+    assert r is not None and len(r.face) < 0.2 * len(mesh.face)
+    has_up = {}  # position -> whether an original corner there carries the up normal
+    for corner, v in enumerate(mesh.face.ravel()):
+        key = tuple(mesh.vert[v])
+        has_up[key] = has_up.get(key, False) or corner % 2 == 0
+    chosen = r.normal[r.facenormal].reshape(-1, 3)
+    wants_up = np.array([has_up[tuple(mesh.vert[v])] for v in r.face.ravel()])
+    assert wants_up.any()  # a corner that can take the up normal (its face's direction) does
+    np.testing.assert_array_equal(chosen[wants_up], np.broadcast_to(up, (int(wants_up.sum()), 3)))
+    p = mesh.vert[r.face]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    assert area == pytest.approx(0.15 ** 2, abs=1e-6)
+
+
 def test_small_or_irreducible_meshes_are_kept():
     assert R.reduce_mesh(textured_grid(n=8)) is None  # 128 faces < MIN_FACES
     # a 1 m table top would become a few faces longer than MAX_EDGE_M: MuJoCo lights per vertex
@@ -88,11 +112,14 @@ def test_demo_bags_record_the_renderer(tmp_path):
     ep = random_episode(steps=5)
     ep.info.render_detail = "fast"
     write_episode(tmp_path / "fast", ep)
-    assert bag_render_detail(tmp_path / "fast") == "fast"
+    assert bag_render_detail(tmp_path / "fast") == ("fast", None)  # fast's first revision said none
     assert read_episode(tmp_path / "fast").info.render_detail == "fast"
-    ep.info.render_detail = ""  # a bag recorded elsewhere says nothing
+    ep.info.generation = {"render_revision": R.RENDER_REVISION["fast"]}
+    write_episode(tmp_path / "fast2", ep)
+    assert bag_render_detail(tmp_path / "fast2") == ("fast", R.RENDER_REVISION["fast"])
+    ep.info.render_detail, ep.info.generation = "", {}  # a bag recorded elsewhere says nothing
     write_episode(tmp_path / "unknown", ep)
-    assert bag_render_detail(tmp_path / "unknown") == ""
+    assert bag_render_detail(tmp_path / "unknown") == ("", None)
 
 
 def test_fast_changes_what_is_drawn_not_the_physics(tmp_path, monkeypatch):

@@ -40,6 +40,7 @@ def test_train_writes_checkpoint_log_and_config(demo_bags, tmp_path):
     recorded = info["extra"]["train_config"]  # no path of this machine: relative to the run directory
     assert recorded["out"] == "." and recorded["bags"] == [os.path.relpath(demo_bags.resolve(), run.resolve())]
     assert recorded["render_detail"] == [""]  # which renderer made the training images: these bags say none
+    assert recorded["render_revision"] == []
     assert (run / "last" / "optimizer.safetensors").is_file()
     assert all(torch.isfinite(v).all() for v in _weights(run / "last").values())
 
