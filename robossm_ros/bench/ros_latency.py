@@ -114,6 +114,11 @@ def bench_prefill(checkpoint: str, bags: list[str], counts: list[int], repeat: i
             "rows": rows}
 
 
+PACED_STEPS = 400
+"""Paced in-process steps behind ``in_process_paced_step_ms_p50`` (20 s at 20 Hz), the figure the node's step
+is compared with: three medians of 100 steps spread over 1.75-2.17 ms here, of 400 over 1.89-2.15 ms."""
+
+
 def in_process_step_ms(checkpoint: str, paths: list[str], prompt_demos: int, steps: int = 200,
                        compile_step: bool = False, period_s: float = 0.0) -> float:
     """Median ``policy.step`` time in this process (1 thread, as the node): what the node's own step
@@ -268,7 +273,7 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
                                                              compile_step=compile_step), 3)
     # the node steps once per control period, not back to back: pace the in-process loop the same way
     out["in_process_paced_step_ms_p50"] = round(in_process_step_ms(
-        checkpoint, paths, prompt_demos, steps=100, compile_step=compile_step, period_s=1.0 / rate_hz), 3)
+        checkpoint, paths, prompt_demos, steps=PACED_STEPS, compile_step=compile_step, period_s=1.0 / rate_hz), 3)
     return out
 
 
