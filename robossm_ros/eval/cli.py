@@ -210,8 +210,8 @@ def _evaluate(cfg: EvalConfig, plan: presets.Preset, out: Path):
                         for seed in cfg.seeds:
                             points.append(Point(label, ckpt, cfg.suite, task, n, a, g, seed))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(asdict(cfg) | render_record(cfg.render_detail) | {"tasks": tasks}, indent=1,
-                                                  default=str))
+    record = asdict(cfg) | render_record(cfg.render_detail) | {"tasks": tasks}
+    (out / "config.json").write_text(json.dumps(record, indent=1, default=str))
     return _run_points(cfg, points, out / "episodes.jsonl")
 
 
