@@ -193,9 +193,12 @@ def reduce_mesh(mesh: MeshArrays, max_error: float = MAX_ERROR_M) -> Reduction |
         (:data:`MIN_SAVING`, :data:`WELDED_MIN_SAVING`) without a face with an edge longer than
         :data:`MAX_EDGE_M`.
     """
-    r = _reduce(mesh, max_error, weld_normals=False)
-    if r is None and len(mesh.face) >= MIN_FACES and not _flat(mesh):
-        r = _reduce(mesh, WELDED_MAX_ERROR_M, weld_normals=True)
+    if len(mesh.face) < MIN_FACES:
+        return None
+    flat = _flat(mesh)
+    r = _reduce(mesh, max_error, flat, weld_normals=False)
+    if r is None and not flat:
+        r = _reduce(mesh, WELDED_MAX_ERROR_M, flat, weld_normals=True)
     return r
 
 
@@ -206,17 +209,15 @@ def _flat(mesh: MeshArrays) -> bool:
     return bool(np.percentile((mesh.normal[mesh.facenormal.astype(np.int64)] * geometric[:, None, :]).sum(-1), 1) > 0.999)
 
 
-def _reduce(mesh: MeshArrays, max_error: float, weld_normals: bool) -> Reduction | None:
-    """One pass of :func:`reduce_mesh` (``weld_normals``: the second pass, for a smooth mesh)."""
+def _reduce(mesh: MeshArrays, max_error: float, flat: bool, weld_normals: bool) -> Reduction | None:
+    """One pass of :func:`reduce_mesh` (``flat``: :func:`_flat` of the mesh; ``weld_normals``: the second
+    pass, for a smooth mesh)."""
     nf = len(mesh.face)
-    if nf < MIN_FACES:
-        return None
     V = mesh.vert
     F = mesh.face.astype(np.int64)
     FN = mesh.facenormal.astype(np.int64)
     corner_pos = F.ravel()
     P = V[corner_pos]  # (3 nf, 3) corner positions
-    flat = _flat(mesh)
     key = [P]
     if mesh.texcoord is not None:
         key.append(mesh.texcoord[mesh.facetexcoord.ravel()])

@@ -58,7 +58,7 @@ def test_a_smooth_mesh_pinned_by_normal_seams_takes_the_second_pass():
     up, tilted = np.array([0, 0, 1], np.float32), np.array([np.sin(0.17), 0, np.cos(0.17)], np.float32)
     normal = np.where((np.arange(len(grid.normal)) % 2 == 0)[:, None], up, tilted).astype(np.float32)
     mesh = R.MeshArrays(grid.vert, normal, grid.texcoord, grid.face, grid.facenormal, grid.facetexcoord)
-    assert R._reduce(mesh, R.MAX_ERROR_M, weld_normals=False) is None  # the seams pin every vertex
+    assert R._reduce(mesh, R.MAX_ERROR_M, R._flat(mesh), weld_normals=False) is None  # the seams pin every vertex
     r = R.reduce_mesh(mesh)
     assert r is not None and len(r.face) < 0.2 * len(mesh.face)
     has_up = {}  # position -> whether an original corner there carries the up normal
