@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 g++"  # g++: pip builds meshoptimizer (render_detail fast)
+APT_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 g++ strace"  # g++: pip builds meshoptimizer (render_detail fast); strace: a test reads where the DDP rendezvous sends
 missing=$(for p in $APT_PKGS; do dpkg -s "$p" >/dev/null 2>&1 || echo "$p"; done)
 if [ -n "$missing" ]; then
   echo "[setup] apt: installing $missing"

@@ -4,7 +4,8 @@
    ``policy.prefill``; median of ``--repeat`` runs after one warm-up call).
 2. Observation-to-action latency over DDS (p50 / p99 / max) and the achieved control rate, against
    a real ``policy_node`` process (lockstep: event-driven answers; realtime: its control-rate timer), over
-   a long run (``--duration``).
+   a long run (``--duration``); the node's step against the same ``policy.step`` in process, and the
+   overhead: obs -> action minus the node's step, p50 and p99 (:func:`node_overhead`).
 3. With ``--camera 1280x720``: the same with a robot's cameras, the demo frames upscaled into
    1280x720 pictures sent as raw bgr8 or rgba8 and/or JPEG or PNG (``--camera-formats``, one run each),
    so the node's crop/resize (and decode) is part of every observation; plus the per-frame conversion
@@ -35,6 +36,7 @@ from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.policy_io import policy_obs
 from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy, resolve_checkpoint
 from robossm_ros.nodes.camera import CameraFit
+from robossm_ros.nodes.sync import STATS_WINDOW
 from robossm_ros.ros.camera_spec import CAMERA_FORMATS, JOINT_LAYOUTS, RAW_FORMATS
 from robossm_ros.ros.launcher import Launcher
 
@@ -237,6 +239,23 @@ def node_params(checkpoint: str, prompt_bags: list[str], mode: str, device: str,
     return params
 
 
+def node_overhead(latency_ms: list[float], diagnostics: dict[str, str]) -> dict:
+    """What the node adds to its own step: obs -> action minus the node's step, at p50 and p99 (ms).
+
+    Both percentiles of each difference cover the same observations: the node's step figures are over its
+    last STATS_WINDOW steps (the probe reads its diagnostics after the run), so the latencies are the last
+    STATS_WINDOW answered ones. What is left is the probe's publishing, DDS both ways, the executor,
+    conversion and pairing in the node; a difference of percentiles, not a percentile of differences (the
+    node reports no per-observation step).
+    """
+    last = np.asarray(latency_ms[-STATS_WINDOW:], dtype=float)
+    out = {}
+    for q in (50, 99):
+        step = float(diagnostics.get(f"step_latency_ms_p{q}", "nan"))
+        out[f"overhead_ms_p{q}"] = round(float(np.percentile(last, q)) - step, 2) if last.size else float("nan")
+    return out
+
+
 def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str, duration_s: float,
                   rate_hz: float, device: str, install: str | None, compile_step: bool = False,
                   cameras: dict[str, tuple[tuple[int, int], str]] | None = None, camera_reliable: bool = True,
@@ -274,6 +293,9 @@ def bench_latency(checkpoint: str, bags: list[str], prompt_demos: int, mode: str
     # the node steps once per control period, not back to back: pace the in-process loop the same way
     out["in_process_paced_step_ms_p50"] = round(in_process_step_ms(
         checkpoint, paths, prompt_demos, steps=PACED_STEPS, compile_step=compile_step, period_s=1.0 / rate_hz), 3)
+    out.update(node_overhead(res.latency_ms, res.diagnostics))
+    step = float(res.diagnostics.get("step_latency_ms_p50", "nan"))
+    out["node_step_vs_paced"] = round(step / out["in_process_paced_step_ms_p50"], 2)
     return out
 
 
@@ -327,8 +349,11 @@ def run(args: argparse.Namespace) -> int:
                   f"p50 {lat['latency_ms_p50']:.2f} ms, p99 {lat['latency_ms_p99']:.2f} ms, "
                   f"max {lat['latency_ms_max']:.2f} ms; {lat['actions_received']}/{lat['observations_sent']} "
                   f"answered, achieved {lat['achieved_rate_hz']:.2f} Hz; node step p50 "
-                  f"{d.get('step_latency_ms_p50', '?')} ms (in process: {lat['in_process_step_ms_p50']:.2f} ms back to "
-                  f"back, {lat['in_process_paced_step_ms_p50']:.2f} ms paced at {args.rate:g} Hz)")
+                  f"{d.get('step_latency_ms_p50', '?')} ms, p99 {d.get('step_latency_ms_p99', '?')} ms (in process: "
+                  f"{lat['in_process_step_ms_p50']:.2f} ms back to back, {lat['in_process_paced_step_ms_p50']:.2f} ms "
+                  f"paced at {args.rate:g} Hz: node step {lat['node_step_vs_paced']:.2f}x paced)")
+            print(f"  overhead = obs->action minus node step (last {STATS_WINDOW} observations): "
+                  f"p50 {lat['overhead_ms_p50']:.2f} ms, p99 {lat['overhead_ms_p99']:.2f} ms")
     except (RuntimeError, TimeoutError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

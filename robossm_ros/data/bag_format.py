@@ -8,6 +8,8 @@ the wire contract (msg_specs/, see :mod:`robossm_ros.data.contract`).
 
 One job per module: :mod:`~robossm_ros.data.bag_write` (Episode -> bag),
 :mod:`~robossm_ros.data.bag_messages` (opening a bag; the one loop over its messages),
+:mod:`~robossm_ros.data.bag_metadata` (metadata.yaml: the one loader, what each field may be),
+:mod:`~robossm_ros.data.bag_chunks` (compressed chunks: no more than they claim, bounded claims),
 :mod:`~robossm_ros.data.bag_integrity` (message counts and checksums),
 :mod:`~robossm_ros.data.bag_read` (bag -> Episode: pairing and decoding),
 :mod:`~robossm_ros.data.bag_discovery` (finding and reading many bags),

@@ -3,7 +3,9 @@
 Every reader gets its messages from :func:`read_messages` (an Episode's streams, a player's raw bytes,
 the summary's demo info), so each gets the same checks: storage that cannot be read is a
 :class:`~robossm_ros.data.bag_format.BagError` naming the bag, and what was read is compared with
-metadata.yaml's counts and checksums (:mod:`robossm_ros.data.bag_integrity`).
+metadata.yaml's counts and checksums (:mod:`robossm_ros.data.bag_integrity`). metadata.yaml itself is
+read by :func:`~robossm_ros.data.bag_metadata.load_metadata`; compressed chunks decompress within bounds
+(:mod:`robossm_ros.data.bag_chunks`).
 """
 from __future__ import annotations
 
@@ -11,11 +13,12 @@ import stat
 from collections.abc import Iterable, Iterator
 from pathlib import Path, PurePath
 
-import yaml
 from rosbags.rosbag2 import Reader, Writer
 
+from robossm_ros.data.bag_chunks import check_expansion
 from robossm_ros.data.bag_format import BagError, check_regular_file, is_bag_dir, path_stat, typestore
 from robossm_ros.data.bag_integrity import Tally, check_integrity
+from robossm_ros.data.bag_metadata import load_metadata
 from robossm_ros.data.contract import OPTIONAL_ROLES, REQUIRED_ROLES, ROLES, TopicMap, load_contract
 
 TOPIC_MAP_HINT = "Bags recorded with other topic names need a TopicMap."  # ends a missing-topic error
@@ -48,65 +51,6 @@ def bag_location(path: Path) -> Path:
     raise BagError(f"{path}: not a rosbag2 bag (expected a bag directory or an .mcap file)")
 
 
-MAX_METADATA_BYTES = 1_000_000
-"""Largest metadata.yaml read: rosbag2 writes a few kB (about 1 kB per topic and per storage file); a larger
-file is not a bag's, and is refused before it is read."""
-MAX_METADATA_DEPTH = 32
-"""Deepest nesting of mappings and lists in metadata.yaml: rosbag2's is 8 levels deep."""
-
-_OPEN_EVENTS = (yaml.MappingStartEvent, yaml.SequenceStartEvent)
-_CLOSE_EVENTS = (yaml.MappingEndEvent, yaml.SequenceEndEvent)
-
-
-def _check_depth(text: str, loader) -> None:
-    """Raise ValueError if ``text`` nests deeper than MAX_METADATA_DEPTH, before any object is built (the
-    parser's event stream: flat, so no nesting can exhaust the stack here)."""
-    depth = 0
-    for event in yaml.parse(text, Loader=loader):
-        if isinstance(event, _OPEN_EVENTS):
-            depth += 1
-            if depth > MAX_METADATA_DEPTH:
-                raise ValueError(f"nested deeper than {MAX_METADATA_DEPTH} levels")
-        elif isinstance(event, _CLOSE_EVENTS):
-            depth -= 1
-
-
-def _load_metadata(bag: Path) -> dict:
-    """metadata.yaml's rosbag2_bagfile_information, parsed with libyaml (rosbags' own pure-Python
-    parse costs more than decoding a short episode), after its size and nesting depth are checked.
-
-    Raises:
-        BagError: naming the file and what is wrong (too large or deep, not YAML, not a mapping,
-            ``custom_data`` not a mapping).
-    """
-    path = bag / "metadata.yaml"
-    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-    try:
-        size = path.stat().st_size
-        if size > MAX_METADATA_BYTES:
-            raise ValueError(f"{size} bytes, more than the {MAX_METADATA_BYTES} a metadata.yaml may have")
-        text = path.read_text()
-        _check_depth(text, loader)
-        doc = yaml.load(text, Loader=loader)
-        info = doc["rosbag2_bagfile_information"]
-        if not isinstance(info, dict):
-            raise TypeError("rosbag2_bagfile_information is not a mapping")
-    except OSError as exc:  # missing, or unreadable (permission denied)
-        raise BagError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
-    except Exception as exc:
-        why = " ".join(f"{type(exc).__name__}: {exc}".split())  # one line: YAML errors span several
-        raise BagError(f"{path}: not a valid rosbag2 metadata.yaml: {why}") from exc
-    custom = info.get("custom_data")
-    if custom is not None and not isinstance(custom, dict):
-        raise BagError(f"{path}: field 'custom_data' must be a mapping (key: value strings), got "
-                       f"{type(custom).__name__} {str(custom)[:80]}")
-    files = info.get("relative_file_paths")
-    if files is not None and not isinstance(files, list):
-        raise BagError(f"{path}: field 'relative_file_paths' must be a list of file names, got "
-                       f"{type(files).__name__} {str(files)[:80]}")
-    return info
-
-
 def open_reader(loc: Path) -> tuple[Reader, dict | None]:
     """An opened rosbags Reader for ``loc`` and its parsed metadata.yaml (None for a bare .mcap).
 
@@ -116,16 +60,16 @@ def open_reader(loc: Path) -> tuple[Reader, dict | None]:
     Raises:
         BagError: metadata.yaml is invalid or lists a missing file, or the storage cannot be opened.
     """
-    meta = _load_metadata(loc) if loc.is_dir() else None
+    meta = load_metadata(loc) if loc.is_dir() else None  # checked: each field of its type
     target = loc
     if meta is not None:
         files = meta.get("relative_file_paths") or []
         for name in files:  # a FIFO among them would block the reader for ever
-            check_regular_file(loc / PurePath(str(name)).name)
+            check_regular_file(loc / PurePath(name).name)
         if (meta.get("storage_identifier") == "mcap" and len(files) == 1
                 and (meta.get("compression_mode") or "none").lower() == "none"
-                and isinstance(meta.get("version"), int) and meta["version"] <= Writer.VERSION_LATEST):
-            target = loc / PurePath(str(files[0])).name
+                and meta.get("version", Writer.VERSION_LATEST + 1) <= Writer.VERSION_LATEST):
+            target = loc / PurePath(files[0]).name
             if not target.is_file():
                 raise BagError(f"{loc}: metadata.yaml lists storage file {files[0]!r}, which is missing")
     try:
@@ -133,6 +77,11 @@ def open_reader(loc: Path) -> tuple[Reader, dict | None]:
         reader.open()
     except Exception as exc:  # rosbags raises many types for damaged files
         raise BagError(f"{loc}: cannot open bag (truncated or corrupt?): {type(exc).__name__}: {exc}") from exc
+    try:
+        check_expansion(reader, loc)  # before any chunk is read
+    except BagError:
+        reader.close()
+        raise
     return reader, meta
 
 

@@ -12,20 +12,25 @@ Pairing of streams into control steps (documented rule, see :func:`read_episode`
 The optional ``object_poses`` topic (tf2_msgs/TFMessage, training-only simulator ground truth) follows
 the same rule when present: ``exact``: one message per step with the step's stamp; ``nearest``: the
 latest message at or before each step. Bags without it read with ``Episode.object_poses = None``.
+
+Names: a JointState naming a joint it is read for twice, or an object_poses message naming an object twice,
+is an error naming the joint or object (the live node drops such a message: one rule,
+:func:`~robossm_ros.data.contract.duplicate_names_problem`).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from robossm_ros.data.bag_format import BagError
-from robossm_ros.data.bag_messages import _load_metadata, bag_location, open_reader, read_messages, select_connections
+from robossm_ros.data.bag_messages import bag_location, open_reader, read_messages, select_connections
+from robossm_ros.data.bag_metadata import load_metadata
 from robossm_ros.data.bag_write import GENERATION_KEY, RENDER_DETAIL_KEY
-from robossm_ros.data.contract import IMAGE_ROLES, REQUIRED_ROLES, TopicMap, load_contract
+from robossm_ros.data.contract import IMAGE_ROLES, REQUIRED_ROLES, TopicMap, duplicate_names_problem, load_contract
 from robossm_ros.data.episode import JOINT_DIM, Episode, EpisodeInfo, ObjectPoses
+from robossm_ros.data.parsing import load_json
 
 
 @dataclass
@@ -76,7 +81,18 @@ def _decode_images(s: _Stream, src: Path, role: str, image_size: tuple[int, int]
     return out
 
 
-def _decode_joint_states(s: _Stream, src: Path, role: str, names: tuple[str, ...]) -> np.ndarray:
+def _message_at(i: int, steps: np.ndarray) -> str:
+    """"message I (step K)": a message of a stream and the first control step that reads it (none: a
+    message that nearest pairing passed over)."""
+    k = np.flatnonzero(steps == i)
+    return f"message {i}" + (f" (step {k[0]})" if len(k) else "")
+
+
+def _decode_joint_states(s: _Stream, src: Path, role: str, names: tuple[str, ...],
+                         steps: np.ndarray) -> np.ndarray:
+    """(N, len(names)) float64: each message's positions of ``names``, matched by name (an unnamed message
+    of the right length is in contract order); ``steps`` (T,) are the message each control step reads.
+    A message naming one of ``names`` twice is refused (:func:`~robossm_ros.data.contract.duplicate_names_problem`)."""
     out = np.empty((len(s.msgs), len(names)), dtype=np.float64)  # (N, len(names))
     order = None
     last_names = None
@@ -86,14 +102,17 @@ def _decode_joint_states(s: _Stream, src: Path, role: str, names: tuple[str, ...
             if not last_names and len(m.position) == len(names):
                 order = np.arange(len(names))  # unnamed but the right length: contract order
             else:
+                where = f"{src}: topic {s.topic!r} ({role}) {_message_at(i, steps)}"
                 missing = [n for n in names if n not in last_names]
                 if missing:
-                    raise BagError(f"{src}: topic {s.topic!r} ({role}) message {i}: names {last_names} "
-                                   f"lack {missing}; expected {list(names)}")
+                    raise BagError(f"{where}: names {last_names} lack {missing}; expected {list(names)}")
+                repeated = duplicate_names_problem(last_names, names)
+                if repeated:
+                    raise BagError(f"{where}: {repeated}")
                 order = np.array([last_names.index(n) for n in names])
         if len(m.position) != len(last_names or names):
-            raise BagError(f"{src}: topic {s.topic!r} ({role}) message {i}: {len(m.position)} positions "
-                           f"for {len(last_names or names)} names")
+            raise BagError(f"{src}: topic {s.topic!r} ({role}) {_message_at(i, steps)}: {len(m.position)} "
+                           f"positions for {len(last_names or names)} names")
         out[i] = np.asarray(m.position, dtype=np.float64)[order]
     return out
 
@@ -153,7 +172,7 @@ def _decode_object_poses(streams: dict[str, _Stream], src: Path, stamps: np.ndar
         raise BagError(f"{where}: has no messages")
     frame = load_contract().object_poses_frame
     names = tuple(tr.child_frame_id for tr in s.msgs[0].transforms)
-    if len(set(names)) != len(names) or not all(names):
+    if not all(names):
         raise BagError(f"{where} message 0: child_frame_ids must be distinct non-empty object names, "
                        f"got {list(names)}")
     col = {n: j for j, n in enumerate(names)}
@@ -161,6 +180,9 @@ def _decode_object_poses(streams: dict[str, _Stream], src: Path, stamps: np.ndar
     msg_stamps = np.empty(len(s.msgs), dtype=np.int64)
     for i, m in enumerate(s.msgs):
         got = [tr.child_frame_id for tr in m.transforms]
+        repeated = duplicate_names_problem(got, field_name="transforms[].child_frame_id")
+        if repeated:  # every object is read: no copy may be chosen, in message 0 or any later one
+            raise BagError(f"{where} message {i}: {repeated}")
         if len(got) != len(names) or set(got) != set(names):
             raise BagError(f"{where} message {i}: objects {got} differ from message 0's {list(names)}")
         stamp = None
@@ -206,9 +228,8 @@ def info_from_msg(m) -> EpisodeInfo:
 
 
 def _custom(meta: dict | None, key: str) -> str:
-    custom = (meta or {}).get("custom_data")
-    value = custom.get(key, "") if isinstance(custom, dict) else ""
-    return value if isinstance(value, str) else ""
+    """custom_data's value of ``key``, "" if none (load_metadata let only strings through)."""
+    return ((meta or {}).get("custom_data") or {}).get(key, "")
 
 
 def render_detail_of(meta: dict | None) -> str:
@@ -218,10 +239,10 @@ def render_detail_of(meta: dict | None) -> str:
 
 def generation_of(meta: dict | None) -> dict:
     """How a generated demo was made, as its metadata.yaml records it ({} if it does not, or not as a
-    JSON object: the record is informative, never needed to read the demo)."""
+    JSON object nested at most MAX_DEPTH levels: the record is informative, never needed to read the demo)."""
     try:
-        value = json.loads(_custom(meta, GENERATION_KEY) or "{}")
-    except ValueError:
+        value = load_json(_custom(meta, GENERATION_KEY) or "{}")
+    except ValueError:  # not JSON, or nested too deep
         return {}
     return value if isinstance(value, dict) else {}
 
@@ -235,7 +256,7 @@ def bag_render_detail(path: str | Path) -> tuple[str, int | None]:
         BagError: not a bag, or its metadata.yaml is invalid.
     """
     loc = bag_location(Path(path))
-    meta = _load_metadata(loc) if loc.is_dir() else None
+    meta = load_metadata(loc) if loc.is_dir() else None
     revision = generation_of(meta).get("render_revision")
     return render_detail_of(meta), revision if isinstance(revision, int) and not isinstance(revision, bool) else None
 
@@ -289,8 +310,9 @@ def read_episode(path: str | Path, topics: TopicMap | None = None, info: Episode
         pairing = "exact" if "demo_info" in streams else "nearest"
     stamps, idx = _pair_indices(streams, loc, pairing, int(max_lag_s * 1e9))
     images = {r: _decode_images(streams[r], loc, r, image_size)[idx[r]] for r in IMAGE_ROLES}
-    proprio = _decode_joint_states(streams["joint_states"], loc, "joint_states", topics.joint_names)
-    actions = _decode_joint_states(streams["action"], loc, "action", topics.action_names)
+    proprio = _decode_joint_states(streams["joint_states"], loc, "joint_states", topics.joint_names,
+                                   idx["joint_states"])
+    actions = _decode_joint_states(streams["action"], loc, "action", topics.action_names, idx["action"])
     proprio = proprio[idx["joint_states"]]
     ep = Episode(agentview=images["agentview_image"], wrist=images["wrist_image"],
                  joint_pos=np.ascontiguousarray(proprio[:, :JOINT_DIM]),

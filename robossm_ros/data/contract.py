@@ -4,10 +4,14 @@ Topic names, message types and joint/action names live in ``msg_specs/`` only; t
 writer, the nodes and the docs all read them from there. :class:`TopicMap` is how one particular
 bag (or robot) names those streams: by default the contract's names, overridable by the caller
 because bags recorded elsewhere (``ros2 bag record`` on a real robot) use their own topic names.
+
+Names read by name follow one rule, :func:`duplicate_names_problem`: a list that names an entry its reader
+takes more than once is refused, whatever the copies hold (see there).
 """
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +29,41 @@ REQUIRED_ROLES = ("agentview_image", "wrist_image", "joint_states", "action")
 OPTIONAL_ROLES = ("demo_info", "object_poses")
 # object_poses is training-only simulator ground truth: never a policy input, never published live.
 OBJECT_POSES_TYPE = "tf2_msgs/msg/TFMessage"
+
+
+def duplicates(names: Iterable[str], among: Iterable[str] | None = None) -> dict[str, list[int]]:
+    """Each name listed more than once in ``names`` -> the entries (indices) that list it, in the order the
+    names first appear; with ``among``, only the names in ``among``."""
+    names = list(names)
+    if len(set(names)) == len(names):  # the common case, checked per message: no dictionary of lists
+        return {}
+    entries: dict[str, list[int]] = {}
+    for i, name in enumerate(names):
+        entries.setdefault(name, []).append(i)
+    wanted = None if among is None else set(among)
+    return {n: e for n, e in entries.items() if len(e) > 1 and (wanted is None or n in wanted)}
+
+
+def duplicate_names_problem(names: Sequence[str], among: Iterable[str] | None = None,
+                            field_name: str = "name") -> str | None:
+    """The one rule for duplicated names, applied by every reader of a name list: the joint names of a
+    sensor_msgs/JointState (joint_states and the action, in a bag and live, with the contract's names or a
+    robot's own), an object_poses TFMessage's child_frame_ids. A list that names an entry its reader takes
+    (``among``; default every entry) more than once is refused, whatever the copies hold, equal ones
+    included: which copy is meant cannot be known, and a first-copy reader and a last-copy reader would
+    disagree. Entries the reader ignores (a robot's other joints) are not checked.
+
+    Returns:
+        None if the list names each such entry once, else the problem in one line, e.g. ``field 'name' lists
+        'panda_joint2' twice (entries 1 and 9); each may be listed once (which copy is meant cannot be
+        known)``; the caller puts where it is (bag, topic, message) before it.
+    """
+    dup = duplicates(names, among)
+    if not dup:
+        return None
+    listed = ", ".join(f"{n!r} " + ("twice" if len(e) == 2 else f"{len(e)} times")
+                       + f" (entries {', '.join(map(str, e[:-1]))} and {e[-1]})" for n, e in dup.items())
+    return f"field {field_name!r} lists {listed}; each may be listed once (which copy is meant cannot be known)"
 
 
 @dataclass(frozen=True)
@@ -179,11 +218,12 @@ class TopicMap:
             raise ValueError(f"TopicMap: two roles share a topic: {dict(zip(ROLES, resolved))}")
         self.joint_names = tuple(self.joint_names)
         self.action_names = tuple(self.action_names)
-        if len(self.joint_names) != PROPRIO_DIM or len(set(self.joint_names)) != PROPRIO_DIM:
-            raise ValueError(f"TopicMap.joint_names must be {PROPRIO_DIM} distinct names, got {self.joint_names}")
-        if len(self.action_names) != len(ACTION_NAMES) or len(set(self.action_names)) != len(ACTION_NAMES):
-            raise ValueError(f"TopicMap.action_names must be {len(ACTION_NAMES)} distinct names, "
-                             f"got {self.action_names}")
+        for what, names, n in (("joint_names", self.joint_names, PROPRIO_DIM),
+                               ("action_names", self.action_names, len(ACTION_NAMES))):
+            repeated = list(duplicates(names))
+            if len(names) != n or repeated:
+                raise ValueError(f"TopicMap.{what} must be {n} distinct names, got {names}"
+                                 + (f" ({repeated} listed more than once)" if repeated else ""))
 
     def resolve(self, role: str) -> str:
         """Fully qualified topic name of ``role`` (what rosbag2 stores), e.g. ``/joint_states``."""

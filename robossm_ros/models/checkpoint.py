@@ -23,6 +23,7 @@ from safetensors.torch import save_file
 
 from robossm_ros import __version__
 from robossm_ros.data.episode import check_image_size
+from robossm_ros.data.parsing import load_json
 from robossm_ros.models.policy import SequencePolicy
 from robossm_ros.models.registry import POLICY_CLASSES, build_policy
 
@@ -132,11 +133,11 @@ def read_checkpoint_info(path) -> dict:
     except UnicodeDecodeError as exc:
         raise CheckpointError(f"{cfg_path}: not valid JSON ({exc})") from None
     try:
-        meta = json.loads(text)
+        meta = load_json(text)
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"{cfg_path}: not valid JSON ({exc})") from None
-    except RecursionError:
-        raise CheckpointError(f"{cfg_path}: not valid JSON (nested too deep to be a checkpoint's config)") from None
+    except ValueError as exc:  # nested deeper than MAX_DEPTH (the interpreter's stack is no limit: ~990 levels pass)
+        raise CheckpointError(f"{cfg_path}: not valid JSON (nested too deep to be a checkpoint's config: {exc})") from None
     if not isinstance(meta, dict):
         raise CheckpointError(f"{cfg_path}: expected a JSON object, got {type(meta).__name__}")
     for key in ("format_version", "package_version", "model_type", "dtype", "config", "normalization"):
@@ -157,6 +158,25 @@ def read_checkpoint_info(path) -> dict:
         # The format version is the compatibility contract; a different package version is only noted.
         warnings.warn(f"{cfg_path}: written by robossm_ros {meta['package_version']}, loading with {__version__}")
     return meta
+
+
+TEST_GAMMA_KEY = "test_gamma"
+"""``extra`` key of a checkpoint's config.json: the beta-scaling it is served at unless told otherwise."""
+
+
+def test_gamma(meta: dict, cfg_path="config.json") -> float:
+    """The test-time beta-scaling a checkpoint is served at: its ``extra.test_gamma`` (the gamma its
+    evaluation chose), 1 (the trained model) where it records none.
+
+    Raises:
+        CheckpointError: a value that is not a number in (0, 1], naming the file and key.
+    """
+    extra = meta.get("extra") if isinstance(meta.get("extra"), dict) else {}
+    value = extra.get(TEST_GAMMA_KEY, 1.0)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= 1:
+        raise CheckpointError(f"{cfg_path}: key 'extra.{TEST_GAMMA_KEY}' is {value!r}; expected a beta-scaling "
+                              f"in (0, 1]")
+    return float(value)
 
 
 def checkpoint_image_size(path) -> int:
@@ -282,6 +302,7 @@ def load_policy(path, device: str | torch.device = "cpu") -> SequencePolicy:
         policy.set_normalization(meta["normalization"])
     except ValueError as exc:
         raise CheckpointError(f"{cfg_path}: key 'normalization': {exc}") from None
+    policy.test_gamma = test_gamma(meta, cfg_path)
     return policy.to(device)
 
 

@@ -37,9 +37,12 @@ instead of in its first prefill.
 Threads: each call runs on ``min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)`` numba threads (one
 for a call smaller than ``SERIAL_BELOW`` updates), so ``torch.set_num_threads`` governs this scan as it governs
 the torch ops around it. As for those, on a machine whose cores another job keeps busy, 2 threads can be slower
-than 1.
+than 1. numba's OpenMP layer shares the OpenMP runtime with torch, and a kernel launch could leave the runtime's
+thread count at NUMBA_NUM_THREADS: each call puts torch's count back as it found it.
 """
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 import torch
@@ -277,9 +280,18 @@ def threads_for(B: int, T: int, d: int, m: int) -> int:
     return max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS, B * ((d + GROUP - 1) // GROUP)))
 
 
-def _threads(x: torch.Tensor, m: int) -> None:
-    """Set numba's thread count for the next kernel on x (B, T, d) and m state columns (:func:`threads_for`)."""
+@contextlib.contextmanager
+def _threads(x: torch.Tensor, m: int):
+    """Run the kernel inside on :func:`threads_for` numba threads (x (B, T, d), m state columns), and leave
+    torch's thread count as it was: a launch could set the shared OpenMP runtime's count to NUMBA_NUM_THREADS
+    (a policy_node that asked torch for 1 thread stepped on 2 after its first prefill)."""
+    before = torch.get_num_threads()
     numba.set_num_threads(threads_for(*x.shape, m))
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
 
 
 def _check(x, k, q, e, s0) -> None:
@@ -321,9 +333,9 @@ class LonghornFusedScan(torch.autograd.Function):
         y = x.new_empty(B, T, d)
         s_out = x.new_empty(B, d, m)
         saved = x.new_empty(B, (T + block - 1) // block if save else 0, m, d)
-        _threads(x, m)
-        _forward_kernel(*(t.numpy() for t in ins), bool(from_beta), int(block), GROUP, y.numpy(), s_out.numpy(),
-                        saved.numpy(), save)
+        with _threads(x, m):
+            _forward_kernel(*(t.numpy() for t in ins), bool(from_beta), int(block), GROUP, y.numpy(), s_out.numpy(),
+                            saved.numpy(), save)
         if save:
             ctx.save_for_backward(*ins, saved)
             ctx.from_beta, ctx.block = bool(from_beta), int(block)
@@ -340,9 +352,9 @@ class LonghornFusedScan(torch.autograd.Function):
         dx, de, ds0 = torch.empty_like(x), torch.empty_like(e), torch.empty_like(s0)
         dk_part = x.new_empty(ngroups, B, T, m)
         dq_part = x.new_empty(ngroups, B, T, m)
-        _threads(x, m)
-        _backward_kernel(*(t.numpy() for t in (x, k, q, e, saved, dy, ds_out)), ctx.from_beta, ctx.block, GROUP,
-                         dx.numpy(), de.numpy(), ds0.numpy(), dk_part.numpy(), dq_part.numpy())
+        with _threads(x, m):
+            _backward_kernel(*(t.numpy() for t in (x, k, q, e, saved, dy, ds_out)), ctx.from_beta, ctx.block, GROUP,
+                             dx.numpy(), de.numpy(), ds0.numpy(), dk_part.numpy(), dq_part.numpy())
         dk, dq = dk_part.sum(0), dq_part.sum(0)
         need = ctx.needs_input_grad
         return (dx if need[0] else None, dk if need[1] else None, dq if need[2] else None,

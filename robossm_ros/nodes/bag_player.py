@@ -12,7 +12,10 @@ recorded data. What it does:
   demo_info topic (a custom type, bags only) is not published;
 - waits until every topic has a subscriber (``--wait-timeout``), because a new publisher's first
   messages are lost until DDS discovery has matched it;
-- keeps the original spacing of the messages (bag receive times), scaled by ``--rate``.
+- keeps the original spacing of the messages (bag receive times), scaled by ``--rate``;
+- with reliable QoS, waits at most ``ACK_TIMEOUT_S`` in all for every subscriber to acknowledge every
+  message, and fails naming the topics and their subscribers when one did not (a subscriber that is
+  stopped or stalled may have missed messages: a prompt recorded from them would be short).
 
 Entry points: ``main(argv)`` (what ``robossm bags play`` calls with the arguments after ``play``)
 and ``register_play(parser)`` + ``play(args)`` for an argparse tree.
@@ -29,6 +32,9 @@ from robossm_ros.data.bag_format import BagError
 from robossm_ros.data.bag_messages import read_raw_messages
 from robossm_ros.data.contract import REQUIRED_ROLES, TopicMap, load_contract
 from robossm_ros.nodes.discovery import default_local_discovery
+
+ACK_TIMEOUT_S = 5.0
+"""Reliable playback: how long, in all, the player waits for its subscribers' acknowledgements at the end."""
 
 
 def register_play(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -92,7 +98,6 @@ def play(args: argparse.Namespace) -> int:
         return 1
 
     import rclpy
-    from rclpy.duration import Duration
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
     contract = load_contract()
@@ -129,11 +134,14 @@ def play(args: argparse.Namespace) -> int:
                 time.sleep(delay)
             pubs[role].publish(raw)  # raw CDR bytes exactly as recorded
         took = time.perf_counter() - t0
-        if args.qos == "reliable":
-            for p in pubs.values():
-                p.wait_for_all_acked(Duration(seconds=5))
         span = (msgs[-1][0] - t0_bag) / 1e9
-        print(f"played {len(msgs)} messages of {loc} in {took:.2f} s (bag span {span:.2f} s, rate {args.rate})")
+        played = f"played {len(msgs)} messages of {loc} in {took:.2f} s (bag span {span:.2f} s, rate {args.rate})"
+        unacked = _unacknowledged(node, pubs.values()) if args.qos == "reliable" else []
+        if unacked:
+            print(f"error: {played}, but not every subscriber acknowledged them within {ACK_TIMEOUT_S:g} s: "
+                  f"{'; '.join(unacked)} (a stopped or stalled subscriber may have missed messages)", file=sys.stderr)
+            return 1
+        print(played)
         return 0
     except KeyboardInterrupt:
         return 130
@@ -141,6 +149,22 @@ def play(args: argparse.Namespace) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def _unacknowledged(node, pubs) -> list[str]:
+    """"topic (subscribers /a, /b)" for each publisher whose messages some subscriber has not acknowledged
+    within :data:`ACK_TIMEOUT_S` (one deadline for all of them, not one per topic)."""
+    from rclpy.duration import Duration  # deferred: as in play(), rclpy loads once the bag has been read
+
+    deadline = time.monotonic() + ACK_TIMEOUT_S
+    out = []
+    for p in pubs:
+        left = max(0.0, deadline - time.monotonic())
+        if not p.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            subs = sorted({(i.node_namespace.rstrip("/") + "/" + i.node_name)
+                           for i in node.get_subscriptions_info_by_topic(p.topic_name)})
+            out.append(f"{p.topic_name} (subscribers {', '.join(subs) or 'none left'})")
+    return out
 
 
 if __name__ == "__main__":

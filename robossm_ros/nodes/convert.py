@@ -3,8 +3,9 @@
 Every node converts through these functions so the wire contract (msg_specs/topics.yaml) is applied
 in exactly one way: images are sensor_msgs/Image rgb8, upright, (H, W, 3) uint8; joint states are
 sensor_msgs/JointState matched *by name* (a robot may publish its joints in any order, with extra
-joints); the action is a sensor_msgs/JointState whose names are the action names and whose
-header.stamp is the stamp of the observation it answers.
+joints; a message naming a joint that is read twice is refused, as the bag reader refuses it); the action
+is a sensor_msgs/JointState whose names are the action names and whose header.stamp is the stamp of the
+observation it answers.
 
 A robot's own cameras and joints (policy_node): :func:`camera_msg_to_array` decodes a sensor_msgs/Image
 in rgb8, bgr8, rgba8 or bgra8, or a JPEG/PNG sensor_msgs/CompressedImage, of any size, and fits it to the
@@ -28,7 +29,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import CompressedImage, Image, JointState
 
 from robossm_ros.data.episode import ACTION_DIM, JOINT_DIM, MAX_ABS_VALUE
-from robossm_ros.data.contract import load_contract
+from robossm_ros.data.contract import duplicate_names_problem, duplicates, load_contract
 from robossm_ros.nodes.camera import CameraFit, FrameError, UnsupportedEncoding
 
 NS_PER_S = 1_000_000_000
@@ -172,6 +173,9 @@ def _by_name(msg: JointState, topic: str, names: tuple[str, ...]) -> np.ndarray:
     if missing:
         raise ConversionError(f"{topic}: field 'name' lacks {missing}; expected all of {list(names)} "
                               f"(the message has {list(msg.name)[:20]})")
+    repeated = duplicate_names_problem(msg.name, names) if len(index) != n_name else None
+    if repeated:  # the index would hold the last copy; one rule with the bag reader: refuse
+        raise ConversionError(f"{topic}: {repeated}")
     pos = np.frombuffer(msg.position, dtype=np.float64) if n_pos else np.zeros(0)
     out = pos[[index[n] for n in names]].astype(np.float64)
     if not np.all(np.isfinite(out)):
@@ -201,7 +205,7 @@ def proprio_joint_names(names) -> tuple[str, ...]:
         problems.append(f"no robot joint given for the checkpoint's {missing}")
     if len(names) > len(own):
         problems.append(f"{len(names) - len(own)} name(s) too many: {names[len(own):]}")
-    dup = sorted({n for n in names if n and names.count(n) > 1})
+    dup = list(duplicates([n for n in names if n]))
     if dup:
         problems.append(f"{dup} given twice (each checkpoint joint needs its own robot joint)")
     if problems:
@@ -220,7 +224,8 @@ def joint_state_to_arrays(msg: JointState, topic: str,
             :func:`proprio_joint_names`); default the contract's. Other joints in ``msg`` are ignored.
 
     Raises:
-        ConversionError: a mapped joint missing (all missing ones named), position/name length
+        ConversionError: a mapped joint missing (all missing ones named) or named twice (the rule of
+            :func:`~robossm_ros.data.contract.duplicate_names_problem`, as in bags), position/name length
             mismatch, a non-finite value or one over ``MAX_ABS_VALUE`` in magnitude (the bound of bags).
     """
     names = wire_contract().joint_names if names is None else tuple(names)
@@ -263,8 +268,8 @@ def msg_to_action(msg: JointState, topic: str) -> np.ndarray:
     """The action message -> (7,) float64, matched by action name.
 
     Raises:
-        ConversionError: an action name missing, length mismatch, a non-finite value or one over
-            ``MAX_ABS_VALUE`` in magnitude.
+        ConversionError: an action name missing or named twice, length mismatch, a non-finite value or
+            one over ``MAX_ABS_VALUE`` in magnitude.
     """
     return _by_name(msg, topic, wire_contract().action_names)
 

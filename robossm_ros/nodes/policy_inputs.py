@@ -1,9 +1,12 @@
 """policy_node's subscriptions: every message converted and handed on, or dropped, counted and logged.
 
 Camera frames are fitted to the checkpoint's image (:class:`~robossm_ros.nodes.camera.CameraFit`: crop box or
-centre crop, then resize), joint states are matched by ``proprio_joint_names``; each converted sample goes
-to the recorder (a recording sees every observation) and to the control loop. A message that does not
-convert never ends the node: it is counted (``dropped_<input>``) and logged, throttled, and the control
+centre crop, then resize), joint states are matched by ``proprio_joint_names`` (a message naming one of
+them twice is dropped, as a bag naming a joint twice is refused: one rule,
+:func:`~robossm_ros.data.contract.duplicate_names_problem`); each camera, joint_states and the action must
+resolve to topics of their own (configure refuses two on one). Each converted sample goes to the recorder
+(a recording sees every observation) and to the control loop. A message that does not convert never ends the
+node: it is counted (``dropped_<input>``) and logged, throttled, and the control
 loop's "no action" then says why that input is absent.
 """
 from __future__ import annotations
@@ -14,6 +17,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from sensor_msgs.msg import CompressedImage, Image, JointState
 from std_msgs.msg import String
 
+from robossm_ros.data.contract import duplicates
 from robossm_ros.data.episode import CAMERAS
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.camera import CameraFit, check_crop_box
@@ -72,18 +76,35 @@ class PolicyInputs:
         node, c = self._node, convert.wire_contract()
         self.topic = {"agentview": c.agentview_topic, "wrist": c.wrist_topic,
                       "joint_states": c.joint_states_topic, "action": c.action_topic}
-        subs = []
         for cam in CAMERAS:
             if node.params(f"{cam}.transport") == "compressed":
                 self.topic[cam] += "/compressed"  # image_transport's name for the compressed stream
-                msg_type = CompressedImage
-            else:
-                msg_type = Image
+        self._check_own_topics()
+        subs = []
+        for cam in CAMERAS:
+            msg_type = CompressedImage if node.params(f"{cam}.transport") == "compressed" else Image
             qos = qos_profile_sensor_data if node.params(f"{cam}.reliability") == "best_effort" else RELIABLE_CAMERA
             subs.append(node.create_subscription(msg_type, self.topic[cam], lambda m, n=cam: self.on_image(n, m), qos))
         subs.append(node.create_subscription(JointState, c.joint_states_topic, self.on_joints, qos_profile_sensor_data))
         subs.append(node.create_subscription(String, "episode", self.on_episode, LATCHED))
         return subs
+
+    def _check_own_topics(self) -> None:
+        """Each camera, joint_states and the action on a topic of its own, as remapped (launch arguments such
+        as ``agentview_topic`` remap them): two cameras on one topic would feed one camera's frames as both,
+        joint_states on the action topic would read the node's own actions.
+
+        Raises:
+            ValueError: naming the inputs that share a topic, and the topic.
+        """
+        resolved = {k: self._node.resolve_topic_name(t) for k, t in self.topic.items()}
+        keys = list(resolved)
+        shared = duplicates(list(resolved.values()))
+        if shared:
+            parts = [f"{' and '.join(keys[i] for i in entries)} are both {topic!r}"
+                     for topic, entries in shared.items()]
+            raise ValueError(f"topics: {'; '.join(parts)} (as remapped); each camera, joint_states and the action "
+                             f"need a topic of their own")
 
     def listen_to_actions(self):
         """Subscribe to the action topic, for a live demonstration's actions; returns the subscription.

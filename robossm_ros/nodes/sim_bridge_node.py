@@ -190,28 +190,35 @@ class SimBridgeNode(Node):
         client = self._reset_clients.get(service)
         if client is None:
             client = self._reset_clients[service] = self.create_client(Trigger, service)
-        deadline = time.monotonic() + self._param("policy_reset_timeout_s")
+        timeout_s = self._param("policy_reset_timeout_s")
+        deadline = time.monotonic() + timeout_s
+        state = {"asked": False, "begun": False}  # a stopped policy may never answer: the deadline covers both
+
+        def begin():
+            if not state["begun"] and token == self._runner.episode:
+                state["begun"] = True
+                self._begin_episode(obs, token)
 
         def poll():
-            if token != self._runner.episode:  # superseded by a newer reset
+            if token != self._runner.episode or state["begun"]:  # superseded by a newer reset, or answered
                 self.destroy_timer(timer)
                 return
-            if client.service_is_ready():
-                self.destroy_timer(timer)
+            if not state["asked"] and client.service_is_ready():
+                state["asked"] = True
                 client.call_async(Trigger.Request()).add_done_callback(lambda fut: answered(fut))
             elif time.monotonic() > deadline:
                 self.destroy_timer(timer)
-                self.get_logger().error(f"policy reset service {service!r} not available after "
-                                        f"{self._param('policy_reset_timeout_s')} s: starting without it")
-                self._begin_episode(obs, token)
+                self.get_logger().error(f"policy reset service {service!r} "
+                                        f"{'did not answer within' if state['asked'] else 'not available after'} "
+                                        f"{timeout_s} s: starting without it")
+                begin()
 
         def answered(fut):
             res = fut.result()
             if res is None or not res.success:
                 self.get_logger().error(f"policy reset service {service!r} failed: "
                                         f"{getattr(res, 'message', fut.exception())}")
-            if token == self._runner.episode:
-                self._begin_episode(obs, token)
+            begin()
 
         timer = self.create_timer(0.02, poll)
         return desc + f" (after {service} answers)"

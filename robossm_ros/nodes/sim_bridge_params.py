@@ -46,8 +46,8 @@ def parameters() -> tuple[ParamSpec, ...]:
         ParamSpec("auto_advance", False, "run", "begin the next episode (init_state + 1) when one ends"),
         ParamSpec("policy_reset_service", "", "episode", "std_srvs/Trigger called before each episode's first "
                   "observation (e.g. /policy_node/reset); '' = none"),
-        ParamSpec("policy_reset_timeout_s", 30.0, "episode", "how long to wait for that service (s, > 0)",
-                  bounds=POSITIVE_S),
+        ParamSpec("policy_reset_timeout_s", 30.0, "episode", "how long to wait for that service to be offered "
+                  "and to answer (s, > 0; then the episode starts without it)", bounds=POSITIVE_S),
     )
 
 

@@ -187,10 +187,14 @@ class ObservationSync:
         return "; ".join(parts + [self._dropping(n) for n in missing if n in self._drops])
 
 
+STATS_WINDOW = 200
+"""Values a :class:`RollingStats` keeps by default: policy_node's latency diagnostics cover its last 200 steps."""
+
+
 class RollingStats:
     """Window of recent values with percentiles (step latency, control period)."""
 
-    def __init__(self, window: int = 200):
+    def __init__(self, window: int = STATS_WINDOW):
         self._values: deque[float] = deque(maxlen=window)
 
     def add(self, value: float) -> None:

@@ -10,6 +10,14 @@ the bridge advances one step per action answering its latest observation, and ca
 ``~/reset`` before each episode's first observation. ``--compare-in-process`` runs that in-process
 evaluation too and reports whether every episode matched.
 
+The nodes run on a domain no other process of the host uses (``--domain-id``, or a free one) and in a
+namespace of their own (``/robossm_eval_<hex>``), so the run drives only its own nodes. A node that stalls
+(silent on ``diagnostics`` for ``--stall-timeout-s``, its process stopped, or the episode's step stuck for
+three times that) ends the run: the episode is appended to the episodes JSONL with ``reason: "stalled"``
+beside the ones before it, and the run stops with one line naming the node. It stops rather than waits
+for the node to come back because the episode is lost either way (a stalled lockstep episode is not the
+in-process one any more), and a node that froze once is no node to go on measuring.
+
 ROS-free at import (rclpy is imported when a run starts), so the ``robossm`` CLI can register it:
 :data:`WAY` is the ``--over-ros`` way of ``robossm eval``: its options are the fields of
 :class:`OverRosConfig` and :class:`OverRosOutput`.
@@ -17,6 +25,7 @@ ROS-free at import (rclpy is imported when a run starts), so the ``robossm`` CLI
 from __future__ import annotations
 
 import json
+import secrets
 import signal
 import sys
 import threading
@@ -31,14 +40,15 @@ from robossm_ros.data.bag_discovery import find_bags
 from robossm_ros.data.bag_read import read_episode
 from robossm_ros.data.bag_summary import summarize_bag
 from robossm_ros.eval.cli import Way
-from robossm_ros.eval.config import GAMMA_RANGE
 from robossm_ros.data.policy_io import ActionDigest
 from robossm_ros.eval.rollout import run_episode
 from robossm_ros.eval.runner import language_of
 from robossm_ros.jsonl import append_jsonl
-from robossm_ros.models.checkpoint import checkpoint_image_size, load_policy, resolve_checkpoint
+from robossm_ros.models.checkpoint import (checkpoint_image_size, load_policy, read_checkpoint_info,
+                                           resolve_checkpoint, test_gamma)
 from robossm_ros.models.conditioning import prompt_state, task_language
 from robossm_ros.ros.launcher import Launcher
+from robossm_ros.ros.liveness import STALL_S, Stalled
 from robossm_ros.sim import suites
 from robossm_ros.sim.libero_env import LiberoEnv
 from robossm_ros.sim.render_detail import render_detail_option, render_record
@@ -73,7 +83,8 @@ class OverRosConfig:
     mode: str = option("lockstep", choices=MODES,
                        help="lockstep (deterministic, equals in-process) or realtime (20 Hz, a missing action "
                             "holds still)")
-    gamma: float = option(1.0, range=GAMMA_RANGE, help="test-time beta-scaling")
+    gamma: float = option(0.0, range=Range(0, 1), help="test-time beta-scaling in (0, 1]; 0: the checkpoint's own "
+                                                       "(its extra.test_gamma, 1 where it records none)")
     device: str = option("cpu", help="torch device of the policy node")
     seed: int = option(0, help="simulator reset seed (LiberoEnv)")
     render_detail: str = render_detail_option("with every episode")
@@ -83,7 +94,15 @@ class OverRosConfig:
                                       help="how long the nodes may take to load (checkpoint, bags, prefill, "
                                            "simulator)")
     episode_timeout_s: float = option(0.0, range=(0, None),
-                                      help="wall-clock limit per episode; 0 = 3 s per step + 60 s")
+                                      help="wall-clock limit per episode (the last resort: a stalled node is "
+                                           "reported sooner, see --stall-timeout-s); 0 = 3 s per step + 60 s")
+    stall_timeout_s: float = option(STALL_S, range=Range(0, None, lo_open=True),
+                                    help="a node not heard on its diagnostics (each sends them every second) or "
+                                         "whose process is stopped for this long, or an episode whose step does "
+                                         "not advance for 3 times this long, ends the run as stalled")
+    domain_id: int = option(-1, range=(-1, 232),
+                            help="ROS_DOMAIN_ID of the nodes; -1 = a free one (leased, and used by no other "
+                                 "process of this host); a domain in use is refused, naming who uses it")
     video_dir: str | None = option(None, help="write one GIF of the agentview camera per episode here")
     episodes_jsonl: str | None = option(None, metavar="PATH",
                                         help="append each episode's record here as one JSON line the moment it "
@@ -118,6 +137,12 @@ def resolve_image_size(cfg: OverRosConfig) -> int:
         raise ValueError(f"--image-size {cfg.image_size}, but {resolve_checkpoint(cfg.checkpoint)} takes "
                          f"{size}x{size} images (leave --image-size out to use the checkpoint's)")
     return size
+
+
+def resolve_gamma(cfg: OverRosConfig) -> float:
+    """The beta-scaling to run at: ``cfg.gamma``, or for 0 the checkpoint's own (read from its config.json;
+    the same rule policy_node applies, robossm_ros.models.conditioning.serving_gamma)."""
+    return float(cfg.gamma) if cfg.gamma else test_gamma(read_checkpoint_info(cfg.checkpoint))
 
 
 def resolve_prompt(cfg: OverRosConfig) -> list[str]:
@@ -162,45 +187,73 @@ def run_over_ros(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
     """Run the evaluation through the two node processes; return the results record.
 
     Raises:
-        RuntimeError: a node died or did not come up (with the tail of its log).
+        RuntimeError: a node died or did not come up (with the tail of its log), a node stalled (one line;
+            the episode is recorded as stalled first), or the domain is in use (one line naming who uses it).
         TimeoutError: an episode did not finish within its time limit.
     """
     # deferred: rclpy, imported when a run starts, so that this module (and the `robossm` CLI) loads without ROS
     from robossm_ros.ros.orchestrator import Orchestrator
 
     image_size = resolve_image_size(cfg)
-    cfg = replace(cfg, image_size=image_size)  # the record shows the size actually rendered
+    # the record shows the size actually rendered and the gamma actually served
+    cfg = replace(cfg, image_size=image_size, gamma=resolve_gamma(cfg))
     bags = resolve_prompt(cfg)
     task = resolve_task(cfg)
     inits = resolve_init_states(cfg, bags)
-    with Launcher(install=cfg.install, log_dir=cfg.log_dir) as launch:
+    try:
+        launcher = Launcher(install=cfg.install, log_dir=cfg.log_dir,
+                            domain_id=None if cfg.domain_id < 0 else cfg.domain_id)
+    except RuntimeError as exc:  # DomainInUse (someone else's nodes on it), or leased by another run
+        raise RuntimeError(f"{exc}; pick another with --domain-id N, or leave --domain-id out for a free one") from None
+    ns = f"/robossm_eval_{secrets.token_hex(3)}"  # this run's nodes only, even on a shared domain
+    with launcher as launch:
         episodes_path = Path(cfg.episodes_jsonl) if cfg.episodes_jsonl else launch.log_dir / "episodes.jsonl"
-        progress(f"domain {launch.domain_id}, node logs in {launch.log_dir}; episodes appended to {episodes_path}")
-        policy = launch.start("policy_node", params={
+        progress(f"domain {launch.domain_id}, namespace {ns}, node logs in {launch.log_dir}; episodes appended to "
+                 f"{episodes_path}")
+        policy = launch.start("policy_node", remaps={"__ns": ns}, params={
             "checkpoint": str(resolve_checkpoint(cfg.checkpoint).resolve()), "prompt_bags": bags,
             "mode": "lockstep" if cfg.mode == "lockstep" else "realtime", "gamma": float(cfg.gamma),
             "device": cfg.device, "instruction": language_of(cfg.suite, task),
             "autostart": False})  # the orchestrator configures and activates it (lifecycle transitions)
-        bridge = launch.start("sim_bridge_node", params={
+        bridge = launch.start("sim_bridge_node", remaps={"__ns": ns}, params={
             "suite": cfg.suite, "task": task, "image_size": image_size, "seed": int(cfg.seed),
             "render_detail": cfg.render_detail, "max_steps": int(cfg.max_steps), "mode": cfg.mode, "autostart": False,
-            "init_state": int(inits[0]), "policy_reset_service": "/policy_node/reset"})
-        with Orchestrator(launch.domain_id, [policy, bridge], cfg.video_dir) as orch:
+            "init_state": int(inits[0]), "policy_reset_service": f"{ns}/policy_node/reset"})
+        with Orchestrator(launch.domain_id, [policy, bridge], cfg.video_dir, namespace=ns,
+                          stall_s=cfg.stall_timeout_s) as orch:
             t0 = time.monotonic()
             orch.wait_ready(cfg.startup_timeout_s)
             progress(f"nodes ready in {time.monotonic() - t0:.1f} s; prompt of {len(bags)} bags; task {task}")
             outcomes = []
+            head = {"how": "ros", "task": task, "checkpoint": cfg.checkpoint, "prompt": bags, "mode": cfg.mode,
+                    "gamma": cfg.gamma, **render_record(cfg.render_detail)}
             for k, init in enumerate(inits):
-                out = orch.run_episode(k, init, cfg.episode_timeout_s or _default_timeout(cfg))
+                t_episode = time.monotonic()
+                try:
+                    out = orch.run_episode(k, init, cfg.episode_timeout_s or _default_timeout(cfg))
+                except Stalled as exc:
+                    append_jsonl(episodes_path, {**head, **stalled_record(k, init, exc, orch,
+                                                                           time.monotonic() - t_episode)})
+                    raise RuntimeError(f"{exc}, in episode {k + 1}/{cfg.episodes} (init state {init}): recorded as "
+                                       f"stalled in {episodes_path} after the {k} finished before it; the nodes "
+                                       "were stopped") from None
                 outcomes.append(out)
                 # at once, as the in-process evaluation does: a run killed later keeps this episode
-                append_jsonl(episodes_path, {"how": "ros", "task": task, "checkpoint": cfg.checkpoint,
-                                             "prompt": bags, "mode": cfg.mode, "gamma": cfg.gamma,
-                                             **render_record(cfg.render_detail), **out})
+                append_jsonl(episodes_path, {**head, **out})
                 progress(f"episode {k + 1}/{cfg.episodes} init {init}: success={out['success']} "
                          f"steps={out['steps']} ({out['wall_s']:.1f} s)")
             orch.finish()  # deactivate, then shut the policy node down (it exits)
     return _record(cfg, task, bags, outcomes, "ros")
+
+
+def stalled_record(k: int, init: int, exc: Stalled, orch, wall_s: float) -> dict[str, Any]:
+    """The per-episode record of an episode a stalled node ended: no success, the steps the bridge last
+    reported, ``reason`` "stalled" and which node and why."""
+    bridge = orch.heartbeats.last.get("sim_bridge_node", {})
+    steps = int(bridge["step"]) if str(bridge.get("episode")) == str(k) and bridge.get("step", "").isdigit() else 0
+    return {"episode": k, "init_state": int(init), "success": False, "score": 0.0, "steps": steps,
+            "reason": "stalled", "stalled_node": exc.node, "stall": exc.kind, "detail": str(exc),
+            "wall_s": round(wall_s, 3)}
 
 
 def _default_timeout(cfg: OverRosConfig) -> float:
@@ -211,6 +264,7 @@ def _default_timeout(cfg: OverRosConfig) -> float:
 # ------------------------------------------------------------------------------------ in process
 def run_in_process(cfg: OverRosConfig, progress=print) -> dict[str, Any]:
     """The same evaluation without ROS: :func:`robossm_ros.eval.rollout.run_episode` per init state."""
+    cfg = replace(cfg, gamma=resolve_gamma(cfg))
     bags = resolve_prompt(cfg)
     task = resolve_task(cfg)
     policy = load_policy(cfg.checkpoint, device=cfg.device)

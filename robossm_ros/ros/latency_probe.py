@@ -37,7 +37,9 @@ from sensor_msgs.msg import CompressedImage, Image, JointState
 
 from robossm_ros.nodes import convert
 from robossm_ros.nodes.discovery import default_local_discovery
+from robossm_ros.nodes.sync import INPUTS
 from robossm_ros.ros.camera_spec import CAMERA_FORMATS, EXTRA_JOINTS, JOINT_LAYOUTS, RAW_FORMATS
+from robossm_ros.ros.liveness import STALL_S, Heartbeats
 
 
 @dataclass
@@ -116,10 +118,33 @@ def joint_state(proprio: np.ndarray, stamp_ns: int, layout: str = "contract") ->
     return msg
 
 
+def observation_messages(frames: dict[str, np.ndarray], cam_msgs: dict[str, list] | None,
+                         joint_layout: str) -> list[tuple]:
+    """One (agentview, wrist, joint_states) message triple per frame of ``frames``, made before the run: the
+    publishing loop only stamps and sends them, so the latency it measures starts where a camera driver's
+    would (at the stamp, the message made) and holds none of the probe's own conversions.
+
+    Args:
+        frames: as :func:`probe` takes them.
+        cam_msgs: {camera: robot-camera messages} to cycle through (:func:`camera_messages`), or None: the
+            frames as they are, rgb8 Images.
+        joint_layout: see :func:`joint_state`.
+    """
+    triples = []
+    for k in range(frames["agentview"].shape[0]):
+        if cam_msgs is None:
+            cams = [convert.array_to_image(frames[cam][k], 0) for cam in INPUTS[:2]]
+        else:
+            cams = [cam_msgs[cam][k % len(cam_msgs[cam])] for cam in INPUTS[:2]]
+        triples.append((*cams, joint_state(frames["proprio"][k], 0, joint_layout)))
+    return triples
+
+
 def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float, duration_s: float,
           mode: str, warmup_s: float = 3.0, node_name: str = "policy_node",
           cameras: dict[str, tuple[tuple[int, int], str]] | None = None, camera_reliable: bool = True,
-          joint_layout: str = "contract", alive: Callable[[], bool] | None = None) -> ProbeResult:
+          joint_layout: str = "contract", alive: Callable[[], bool] | None = None,
+          stall_s: float = STALL_S) -> ProbeResult:
     """Publish observations at ``publish_rate_hz`` for ``duration_s`` and time the answers.
 
     Args:
@@ -135,14 +160,21 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
             config/fastdds_large_frames.xml); False: best effort, as a camera driver's sensor-data QoS.
         joint_layout: "contract" or "robot" (see :func:`joint_state`).
         alive: whether the policy node's process still runs; once it is false the probe stops at once.
+        stall_s: once the node has subscribed, its diagnostics (every second) must arrive at least this often.
 
     Raises:
-        RuntimeError: ``alive`` turned false (the node exited).
+        RuntimeError: ``alive`` turned false (the node exited), or the node stalled (no diagnostics for
+            ``stall_s``: stopped, or its executor blocked), naming it.
         TimeoutError: the node did not subscribe within 300 s.
     """
+    beats = Heartbeats([node_name], stall_s)
+
     def check_alive() -> None:
         if alive is not None and not alive():
             raise RuntimeError(f"{node_name} exited (see its log)")
+        stall = beats.stalled()
+        if stall is not None:  # a stopped or blocked node would otherwise leave a silent gap in the figures
+            raise RuntimeError(stall.line())
 
     ctx = rclpy.Context()
     default_local_discovery()  # DDS on loopback unless the user set a discovery range
@@ -162,7 +194,7 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
                 pubs[cam] = node.create_publisher(CompressedImage, topic[cam] + "/compressed", qos_profile_sensor_data)
             else:
                 pubs[cam] = node.create_publisher(Image, topic[cam], reliable if camera_reliable else qos_profile_sensor_data)
-    joint_state(frames["proprio"][0], 0, joint_layout)  # an unknown layout fails here, before any traffic
+    triples = observation_messages(frames, cam_msgs, joint_layout)  # an unknown layout fails here, before any traffic
     pubs["joint_states"] = node.create_publisher(JointState, c.joint_states_topic, qos_profile_sensor_data)
     received: dict[int, int] = {}  # obs stamp -> receive time (ns)
     diagnostics: dict[str, str] = {}
@@ -177,6 +209,7 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
         for st in msg.status:
             if st.name.startswith(node_name):
                 diagnostics.update({kv.key: kv.value for kv in st.values})
+                beats.beat(node_name)
 
     node.create_subscription(JointState, c.action_topic, on_action, 100)
     node.create_subscription(DiagnosticArray, "diagnostics", on_diag, 10)
@@ -191,7 +224,7 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
             if time.monotonic() > deadline:
                 raise TimeoutError("policy_node did not subscribe to the observation topics within 300 s")
             time.sleep(0.05)
-        n = frames["agentview"].shape[0]
+        beats.arm()  # subscribed: configured, so its diagnostics timer runs
         period = 1.0 / publish_rate_hz
         sent_stamps = []
         t_start = time.monotonic()
@@ -206,16 +239,10 @@ def probe(domain_id: int, frames: dict[str, np.ndarray], publish_rate_hz: float,
             if now < next_t:
                 time.sleep(next_t - now)
             stamp = time.time_ns()
-            k = i % n
-            if cam_msgs is None:
-                pubs["agentview"].publish(convert.array_to_image(frames["agentview"][k], stamp))
-                pubs["wrist"].publish(convert.array_to_image(frames["wrist"][k], stamp))
-            else:
-                for cam in ("agentview", "wrist"):
-                    m = cam_msgs[cam][i % len(cam_msgs[cam])]
-                    m.header.stamp = convert.ns_to_stamp(stamp)
-                    pubs[cam].publish(m)
-            pubs["joint_states"].publish(joint_state(frames["proprio"][k], stamp, joint_layout))
+            header_stamp = convert.ns_to_stamp(stamp)
+            for name, m in zip(INPUTS, triples[i % len(triples)]):
+                m.header.stamp = header_stamp
+                pubs[name].publish(m)
             if time.monotonic() >= t_measure:
                 sent_stamps.append(stamp)
             if i % 20 == 0:

@@ -5,11 +5,14 @@ Used by ``robossm eval --over-ros``, the benchmarks and the tests, on machines w
 
 - DDS stays on loopback: every process gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
   (``ROS_LOCALHOST_ONLY`` is ignored by the PyPI wheels) and a ROS_DOMAIN_ID
-  leased exclusively by this process (a lock file per id), so concurrent runs never cross-talk;
+  leased exclusively by this process (a lock file per id) that no other process of the host uses
+  (:mod:`robossm_ros.ros.domain_users`: a domain someone else's nodes are on is skipped, or refused when
+  it was asked for), so concurrent runs never cross-talk, whatever their TMPDIR;
 - executables resolve through ament_index_python exactly as ``ros2 run robossm_ros <exe>`` does:
   ``get_package_prefix('robossm_ros')/lib/robossm_ros/<exe>`` on AMENT_PREFIX_PATH;
-- processes stop cleanly: SIGINT (rclpy shuts down), then SIGKILL after a grace period; Fast DDS
-  shared-memory files they leave in /dev/shm are removed when no live process still maps them;
+- processes stop cleanly: SIGINT (rclpy shuts down) and SIGCONT (a stopped process could not act on
+  SIGINT), then SIGKILL after a grace period; Fast DDS shared-memory files they leave in /dev/shm are
+  removed when no live process still maps them;
 - processes never outlive the one that started them (SIGKILL or SIGTERM included): see
   :mod:`robossm_ros.workers`.
 """
@@ -30,6 +33,7 @@ from typing import Any
 import yaml
 
 from robossm_ros.nodes.discovery import DISCOVERY_RANGE_VAR
+from robossm_ros.ros.domain_users import check_domain_free, participants_on_host
 from robossm_ros.workers import PARENT_PID_VAR, pdeathsig_preexec
 
 PACKAGE = "robossm_ros"
@@ -44,27 +48,53 @@ _SHM = Path("/dev/shm")
 class DomainLease:
     """An exclusive ROS_DOMAIN_ID for as long as this object (and its process) lives.
 
+    Leased means: this process holds the id's lock file, and no other process of the host has a DDS
+    participant on it (:func:`~robossm_ros.ros.domain_users.participants_on_host`; the lock files only
+    see runs that share this TMPDIR).
+
     Args:
-        domain_id: a specific id to lease; default: a free one from :data:`DOMAIN_IDS`.
+        domain_id: a specific id to lease (refused if taken); default: a free one from :data:`DOMAIN_IDS`
+            (ids in use are skipped).
 
     Raises:
-        RuntimeError: the requested id is taken, or every id is taken.
+        DomainInUse (robossm_ros.ros.domain_users): the requested id has other participants (named).
+        RuntimeError: the requested id is leased by another run, or every id is taken.
     """
 
     def __init__(self, domain_id: int | None = None):
         _LOCK_DIR.mkdir(parents=True, exist_ok=True)
-        ids = [domain_id] if domain_id is not None else random.sample(list(DOMAIN_IDS), len(DOMAIN_IDS))
-        for i in ids:
-            fd = os.open(_LOCK_DIR / f"{i}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+        self._fd = None
+        if domain_id is not None:
+            if not self._lock(domain_id):
+                raise RuntimeError(f"no free ROS_DOMAIN_ID among [{domain_id}]: it is leased by another run on "
+                                   f"this machine (lock file {_LOCK_DIR / f'{domain_id}.lock'})")
             try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                os.close(fd)
-                continue
-            self.domain_id, self._fd = int(i), fd
+                check_domain_free(domain_id)
+            except BaseException:  # DomainInUse, or the check itself failed: the lock is given back
+                self.release()
+                raise
             return
-        raise RuntimeError(f"no free ROS_DOMAIN_ID among {ids if domain_id is not None else 'ids 1-101'} "
-                           f"(leases are lock files in {_LOCK_DIR})")
+        busy = 0
+        for i in random.sample(list(DOMAIN_IDS), len(DOMAIN_IDS)):
+            if not self._lock(i):
+                continue
+            if participants_on_host(i):  # someone else's nodes, whose runs lock elsewhere (or not at all)
+                busy += 1
+                self.release()
+                continue
+            return
+        raise RuntimeError(f"no free ROS_DOMAIN_ID among ids {min(DOMAIN_IDS)}-{max(DOMAIN_IDS)} ({busy} in use by "
+                           f"processes that hold no lease; leases are lock files in {_LOCK_DIR})")
+
+    def _lock(self, domain_id: int) -> bool:
+        fd = os.open(_LOCK_DIR / f"{domain_id}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        self.domain_id, self._fd = int(domain_id), fd
+        return True
 
     def release(self) -> None:
         if self._fd is not None:
@@ -277,10 +307,11 @@ class NodeProcess:
             return ""
 
     def stop(self, grace_s: float = 8.0) -> int:
-        """SIGINT, wait up to ``grace_s``, then SIGKILL; return the exit code."""
+        """SIGINT (and SIGCONT), wait up to ``grace_s``, then SIGKILL; return the exit code."""
         if self.alive():
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, signal.SIGINT)
+                os.killpg(self.proc.pid, signal.SIGCONT)  # a stopped (stalled) process acts on SIGINT only now
             try:
                 self.proc.wait(grace_s)
             except subprocess.TimeoutExpired:
@@ -297,7 +328,7 @@ class Launcher:
     Args:
         install: colcon install base holding the package (default: :func:`default_install`).
         log_dir: where node logs go (default: a new temporary directory).
-        domain_id: a specific domain id (default: a free leased one).
+        domain_id: a specific domain id (default: a free leased one); see :class:`DomainLease`.
 
     Example::
 

@@ -22,7 +22,28 @@ def test_latency_bench_reports_node_and_in_process_step(ros_install, tiny_checkp
     assert lat["actions_received"] > 0 and lat["latency_ms_p50"] > 0
     assert lat["in_process_step_ms_p50"] > 0 and lat["compile_step"] is False
     assert lat["in_process_paced_step_ms_p50"] > 0
-    assert "in process:" in capsys.readouterr().out
+    # the node's overhead over its own step, and its step against the paced in-process one
+    assert all(isinstance(lat[k], float) for k in ("overhead_ms_p50", "overhead_ms_p99", "node_step_vs_paced"))
+    assert lat["node_step_vs_paced"] > 0
+    printed = capsys.readouterr().out
+    assert "in process:" in printed and "overhead = obs->action minus node step" in printed
+
+
+def test_overhead_is_latency_minus_node_step_over_the_nodes_window():
+    """The node's step percentiles cover its last STATS_WINDOW steps: the latencies they are taken from are the
+    last STATS_WINDOW too (here a slow start the node's window no longer holds would move p99 by ~490 ms)."""
+    import math
+
+    import numpy as np
+
+    from robossm_ros.bench.ros_latency import node_overhead
+    from robossm_ros.nodes.sync import STATS_WINDOW
+
+    lat = [500.0] * 50 + [10.0 + i % 10 for i in range(STATS_WINDOW)]
+    out = node_overhead(lat, {"step_latency_ms_p50": "8.00", "step_latency_ms_p99": "12.00"})
+    assert out["overhead_ms_p50"] == pytest.approx(np.percentile(lat[-STATS_WINDOW:], 50) - 8.0, abs=0.01)
+    assert out["overhead_ms_p99"] == pytest.approx(np.percentile(lat[-STATS_WINDOW:], 99) - 12.0, abs=0.01)
+    assert all(math.isnan(v) for v in node_overhead(lat, {"step_latency_ms_p50": "nan"}).values())
 
 
 def test_the_node_is_given_a_resolved_checkpoint():
@@ -131,3 +152,29 @@ def test_robot_joint_layout_reorders_and_adds_joints():
     assert list(msg.name[len(EXTRA_JOINTS):]) != list(convert.wire_contract().joint_names)
     jp, gr = convert.joint_state_to_arrays(msg, "joint_states")
     assert np.array_equal(np.concatenate([jp, gr]), proprio)
+
+
+def test_probe_messages_are_made_before_the_run():
+    """One (agentview, wrist, joint_states) triple per frame, made up front, so the publishing loop only stamps
+    them; robot cameras are cycled through, the joint layout is the one asked for."""
+    import numpy as np
+
+    from robossm_ros.nodes import convert
+    from robossm_ros.ros.camera_spec import EXTRA_JOINTS
+    from robossm_ros.ros.latency_probe import camera_messages, observation_messages
+
+    rng = np.random.default_rng(0)
+    frames = {cam: rng.integers(0, 255, (3, 8, 8, 3), dtype=np.uint8) for cam in ("agentview", "wrist")}
+    frames["proprio"] = rng.normal(size=(3, 9))
+    triples = observation_messages(frames, None, "contract")
+    assert len(triples) == 3
+    for k, (av, wr, js) in enumerate(triples):
+        assert bytes(av.data) == frames["agentview"][k].tobytes() and bytes(wr.data) == frames["wrist"][k].tobytes()
+        jp, gr = convert.joint_state_to_arrays(js, "joint_states")
+        assert np.allclose(np.concatenate([jp, gr]), frames["proprio"][k])
+    cams = {cam: camera_messages(frames[cam], (16, 12), "jpeg", n=2) for cam in ("agentview", "wrist")}
+    robot = observation_messages(frames, cams, "robot")
+    assert [t[0] for t in robot] == [cams["agentview"][0], cams["agentview"][1], cams["agentview"][0]]
+    assert list(robot[0][2].name[:len(EXTRA_JOINTS)]) == list(EXTRA_JOINTS)
+    with pytest.raises(ValueError, match="joint layout"):
+        observation_messages(frames, None, "sideways")
