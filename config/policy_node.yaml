@@ -27,8 +27,9 @@ policy_node:
     # Task instruction, for language-conditioned checkpoints only (`w/ lang`, MTL); empty = the one
     # recorded in the first prompt bag. Settable at run time (the prompt is prefilled again).
     instruction: ""
-    # Test-time beta-scaling of the Longhorn step size, in (0, 1] (1 = as trained).
-    gamma: 1.0
+    # Test-time beta-scaling of the Longhorn step size, in (0, 1] (1 = as trained); 0 = the checkpoint's
+    # own (its extra.test_gamma: the shipped RoboSSM's is 0.5, see the README; 1 where it records none).
+    gamma: 0.0
     # Torch device: cpu, cuda, cuda:N. Read by configure.
     device: cpu
     # Torch intra-op threads (0 = torch's default). 1 keeps the step latency steady on small CPUs.

@@ -80,7 +80,7 @@ def test_every_range_is_checked(cls, opt):
     (["eval", "--over-ros", "--checkpoint", "c", "--prompt-bags", "b", "--episodes", "0"], 1,
      "error: --episodes 0: expected a value >= 1"),
     (["eval", "--over-ros", "--checkpoint", "c", "--prompt-bags", "b", "--gamma", "1.5"], 1,
-     "error: --gamma 1.5: expected a value in (0, 1]"),
+     "error: --gamma 1.5: expected a value in [0, 1]"),
 ])
 def test_an_out_of_range_option_is_one_line_naming_it(capsys, argv, code, line):
     assert main(argv) == code

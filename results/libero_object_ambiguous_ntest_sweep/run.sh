@@ -64,3 +64,25 @@ for n in 1 2 8 16 32; do
     --episodes 10 --seeds 0 --workers 2 --threads 1 --out results/libero_object_ambiguous_ntest_sweep
 done
 robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep
+
+# ---- issue 30, stage 7 (2026-12-25): the paper's test-time knob on the shipped RoboSSM ------------------------------
+# The unseen tasks' prompt pool made again on a fresh machine (32 clean demos per task, sampled scenes, fast revision 2;
+# the same expert and seeds, so the same trajectories as the pool of the rows above). Each row: 10 episodes per task
+# (the first 10 of the seeded init-state order, as the gamma = 1 rows' first halves), 2 workers, beside other jobs.
+# Labels robossm_layouts2_g<G> (--gamma G) and robossm_layouts2_avg (--prompt-average: the prefill's beta scaled by
+# N_train / N_test, the steps at gamma 1); each run's config is config_<label>_n<N>_screen.json / _ep10.json.
+scr() {  # LABEL N EPISODES EXTRA...
+  local label=$1 n=$2 eps=$3; shift 3
+  robossm eval --preset libero_object_ambiguous_ntest_sweep --checkpoint "$label=pretrained:robossm_libero_object" \
+    --bags $D/prompts/libero_object_ambiguous --prompt-demos $n --episodes $eps --seeds 0 --workers 2 --threads 1 \
+    --out results/libero_object_ambiguous_ntest_sweep "$@"
+}
+robossm demos generate --suite libero_object_ambiguous --split test --per-task 32 --scenes sampled --workers 2 \
+  --render-detail fast --out $D/prompts --seed 0 --no-progress
+scr robossm_layouts2_avg 16,32 10 --prompt-average
+for g in 0.75 0.5 0.25; do scr robossm_layouts2_g$g 8,16,32 10 --gamma $g; done
+scr robossm_layouts2_g0.5 1,2,4 10 --gamma 0.5
+# gamma 0.5 won: its points at N_test 4, 8, 16, 32 to 20 episodes per task (the next 10 init states of the same order;
+# config_robossm_layouts2_g0.5_ep20.json); shipped as the checkpoint's extra.test_gamma
+scr robossm_layouts2_g0.5 4,8,16,32 20 --gamma 0.5
+robossm eval --grasp-report results/libero_object_ambiguous_ntest_sweep

@@ -31,6 +31,7 @@ from robossm_ros.eval.config import EvalConfig, OfflineConfig
 from robossm_ros.eval.protocol import Point, ResultsFile
 from robossm_ros.eval.runner import bags_by_task, evaluate
 from robossm_ros.models.checkpoint import load_policy, read_checkpoint_info
+from robossm_ros.models.conditioning import averaged_prefill_gamma
 from robossm_ros.sim import suites
 from robossm_ros.sim.render_detail import render_record
 
@@ -207,8 +208,11 @@ def _evaluate(cfg: EvalConfig, plan: presets.Preset, out: Path):
             for n in n_grid:
                 for a in alphas:
                     for g in gammas:
+                        pg = (averaged_prefill_gamma(g, n, int(info["extra"].get("train_prompt_demos", n)))
+                              if cfg.prompt_average else 0.0)
                         for seed in cfg.seeds:
-                            points.append(Point(label, ckpt, cfg.suite, task, n, a, g, seed))
+                            points.append(Point(label, ckpt, cfg.suite, task, n, a, g, seed,
+                                                prefill_gamma=0.0 if pg == g else pg))
     out.mkdir(parents=True, exist_ok=True)
     record = asdict(cfg) | render_record(cfg.render_detail) | {"tasks": tasks}
     (out / "config.json").write_text(json.dumps(record, indent=1, default=str))

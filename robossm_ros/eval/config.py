@@ -47,6 +47,9 @@ class EvalConfig:
     gamma: list[float] | None = option(None, sep=",", range=GAMMA_RANGE, metavar="G[,G...]",
                                        help=f"beta-scaling gammas, e.g. 0.6,1.0 (default: the preset's, or "
                                             f"{_csv(PLAIN.gamma)})")
+    prompt_average: bool = option(False, help="fold an N_test-demo prompt in with beta scaled by N_train / N_test "
+                                              "(when N_test > N_train; the control steps keep --gamma): the prompt "
+                                              "as an average of its demos (robossm_ros.models.conditioning)")
     episodes: int | None = option(None, range=(1, None), metavar="K",
                                   help=f"episodes per task per point (default: the preset's, or "
                                        f"{PLAIN.episodes}, the paper's)")

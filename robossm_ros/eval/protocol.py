@@ -31,14 +31,21 @@ class Point:
     gamma: float = 1.0  # test-time beta-scaling
     seed: int = 0
     prompt_task: str = ""  # whose demonstrations the prompt is ("": the point's own task; prompt swap)
+    prefill_gamma: float = 0.0  # beta-scaling while the prompt is folded in (0: the point's gamma; --prompt-average)
 
     def fields(self) -> dict:
-        """The point as a dict; ``prompt_task`` only when set, so the points (and results files) of
-        evaluations without a prompt swap keep the keys they always had."""
+        """The point as a dict; ``prompt_task`` and ``prefill_gamma`` only when set, so the points (and results
+        files) of evaluations without a prompt swap or prompt averaging keep the keys they always had."""
         d = asdict(self)
-        if not d["prompt_task"]:
-            del d["prompt_task"]
+        for name in ("prompt_task", "prefill_gamma"):
+            if not d[name]:
+                del d[name]
         return d
+
+    @property
+    def prompt_gamma(self) -> float:
+        """The beta-scaling the prompt is folded in with."""
+        return self.prefill_gamma or self.gamma
 
     def key(self) -> str:
         return json.dumps(self.fields(), sort_keys=True)

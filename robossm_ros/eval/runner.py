@@ -100,7 +100,7 @@ def _prompt_state(point: Point, prompt_bags: list[str], device: str):
     if key not in _W:
         policy = worker_policy(point.checkpoint, device)
         episodes = [read_episode(b) for b in prompt_bags] if policy.config.use_prompts else []
-        _W[key] = prompt_state(policy, episodes, _language(policy, point), gamma=point.gamma,
+        _W[key] = prompt_state(policy, episodes, _language(policy, point), gamma=point.prompt_gamma,
                                time_dilation=point.dilation)
     return _W[key]
 
@@ -129,7 +129,7 @@ def _job(args) -> tuple[int, dict]:
     trace = [] if media.get("tsne") else None
     outcome = run_episode(env, policy, state, init_state, gamma=point.gamma, partial_credit=partial,
                           frames=frames, trace=trace)
-    stem = f"{point.model}_{_task_stem(point.task)}_n{point.prompt_demos}_a{point.dilation}_g{point.gamma}_s{point.seed}_e{episode}"
+    stem = f"{point.model}_{_task_stem(point.task)}_n{point.prompt_demos}_a{point.dilation}_g{point.gamma}{f'_pg{point.prefill_gamma:g}' if point.prefill_gamma else ''}_s{point.seed}_e{episode}"
     if frames:
         outcome["video"] = str(write_video(Path(media["dir"]) / "videos" / f"{stem}.gif", frames))
     if trace:

@@ -27,6 +27,28 @@ def task_language(policy: SequencePolicy, instruction: str) -> np.ndarray | None
     return embed([instruction])[0]
 
 
+def serving_gamma(policy: SequencePolicy, gamma: float) -> float:
+    """The beta-scaling to serve ``policy`` at: ``gamma``, or for 0 the checkpoint's own (``test_gamma``, from its
+    ``extra.test_gamma``; 1 where it records none). policy_node's ``gamma`` and ``eval --over-ros --gamma``
+    default to 0."""
+    return float(gamma) if gamma else float(policy.test_gamma)
+
+
+def averaged_prefill_gamma(gamma: float, prompt_demos: int, train_prompt_demos: int) -> float:
+    """The beta-scaling that folds ``prompt_demos`` demonstrations in as the training prompt's worth of them
+    (prompt averaging): ``gamma * min(1, train_prompt_demos / prompt_demos)``.
+
+    Most of a Longhorn state's elements decay by less than half over a demonstration, so over a prompt they
+    add up: a trained RoboSSM's state norm grows with every demo (layer 0: 10 after 2 demos, 27 after 16), out
+    of the range it was trained on. Scaling the prefill's beta by N_train / N_test writes each demo 1/N_test as
+    strongly, so the slow part of the state holds an average over all the demos at about the trained size,
+    while the control steps keep their own gamma (the fast part, the current motion, is unchanged).
+    """
+    if prompt_demos <= train_prompt_demos or prompt_demos <= 0 or train_prompt_demos <= 0:
+        return float(gamma)
+    return float(gamma) * train_prompt_demos / prompt_demos
+
+
 def prompt_state(policy: SequencePolicy, prompt: Sequence[Episode], language: np.ndarray | None = None,
                  gamma: float = 1.0, time_dilation: int = 1) -> PolicyState:
     """The state an episode of ``policy`` starts from.

@@ -99,6 +99,7 @@ class SequencePolicy(nn.Module):
                                   Linear(config.d_model, ACTION_DIM))
         self.normalizer = Normalizer()
         self.compile_step = False  # torch.compile the encoder of a control step (see set_runtime)
+        self.test_gamma = 1.0  # the beta-scaling it is served at by default (a checkpoint's extra.test_gamma)
         # the unbound function, so that a deepcopy of the policy encodes with its own weights
         self.compiled_embed = CompiledOrEager(policy_encoding.embed_frames, "the observation encoder", dynamic=False)
 

@@ -155,7 +155,8 @@ def parameters() -> tuple[ParamSpec, ...]:
         ParamSpec("instruction", "", "run",
                   "task instruction for language-conditioned checkpoints (w/ lang, MTL); empty: the first "
                   "prompt bag's"),
-        ParamSpec("gamma", 1.0, "run", "test-time beta-scaling, in (0, 1]", bounds=(0.0, 1.0)),
+        ParamSpec("gamma", 0.0, "run", "test-time beta-scaling, in (0, 1]; 0: the checkpoint's own (its "
+                  "extra.test_gamma, 1 where it records none)", bounds=(0.0, 1.0)),
         ParamSpec("control_rate_hz", float(c.control_rate_hz), "run", "realtime control rate, in [1, 1000] Hz",
                   bounds=CONTROL_RATE_HZ),
         ParamSpec("max_obs_age_s", 0.5, "run", f"realtime: no action from an input older than this (s, at most "
@@ -222,8 +223,8 @@ def validate_parameter(name: str, value) -> str | None:
         return "checkpoint must name a checkpoint (its directory, or pretrained:NAME)"
     if name == "control_rate_hz" and not (_number(value) and CONTROL_RATE_HZ[0] <= value <= CONTROL_RATE_HZ[1]):
         return f"control_rate_hz must be in [{CONTROL_RATE_HZ[0]:g}, {CONTROL_RATE_HZ[1]:g}] Hz, got {value!r}"
-    if name == "gamma" and not (_number(value) and 0 < value <= 1):
-        return f"gamma (beta-scaling) must be in (0, 1], got {value!r}"
+    if name == "gamma" and not (_number(value) and 0 <= value <= 1):
+        return f"gamma (beta-scaling) must be in (0, 1], got {value!r} (0: the checkpoint's own)"
     if name == "max_obs_age_s" and not (_number(value) and 0 < value <= MAX_OBS_AGE_S):
         return f"max_obs_age_s must be in (0, {MAX_OBS_AGE_S:g}] s, got {value!r}"
     if name == "mode":

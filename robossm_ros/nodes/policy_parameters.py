@@ -12,6 +12,7 @@ from __future__ import annotations
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
 
+from robossm_ros.models.conditioning import serving_gamma
 from robossm_ros.nodes.declare import declare_parameters, first_problem, request_refusal
 from robossm_ros.nodes.params import bag_list, parameters, validate_parameter
 from robossm_ros.nodes.prompt import instruction_embedding
@@ -110,8 +111,8 @@ class PolicyParameters:
                 change["clear"] = True
             else:
                 change["sources"] = bag_list(new["prompt_bags"])
-        if "gamma" in new and new["gamma"] != control.prompt.gamma:
-            change["gamma"] = new["gamma"]
+        if "gamma" in new and serving_gamma(control.policy, new["gamma"]) != control.prompt.gamma:
+            change["gamma"] = serving_gamma(control.policy, new["gamma"])
         if "instruction" in new and control.policy.config.use_language:
             bags = change.get("sources", bag_list(self("prompt_bags")))
             change["language"], text = instruction_embedding(new["instruction"], bags)

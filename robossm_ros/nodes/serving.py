@@ -11,6 +11,7 @@ from typing import Any
 import torch
 
 from robossm_ros.models.checkpoint import load_policy
+from robossm_ros.models.conditioning import serving_gamma
 from robossm_ros.nodes.params import bag_list
 from robossm_ros.nodes.prompt import PromptManager, instruction_embedding, warm_up
 
@@ -57,7 +58,7 @@ def load_served(p: Callable[[str], Any], log) -> tuple[Any, PromptManager]:
     if policy.config.use_language:
         language, text = instruction_embedding(p("instruction"), sources)
         log.info(f"language instruction: {text!r}")
-    prompt = PromptManager(policy, p("gamma"), policy_image_hw(policy), language=language)
+    prompt = PromptManager(policy, serving_gamma(policy, p("gamma")), policy_image_hw(policy), language=language)
     log.info(f"loaded {model_name(policy)} from {p('checkpoint')} in {time.perf_counter() - t0:.2f} s")
     if not prompt.takes_demos:
         if sources:

@@ -40,6 +40,10 @@ class TrainConfig:
                                  "(0 = the paper's encoder)")
     prompt_demos: int = option(2, help="N_train: demonstrations before the query in each sample (paper: 2 in Fig. 3; "
                                        "MTL models: 0)")
+    prompt_demos_max: int = option(0, range=(0, None),
+                                   help="varied prompt lengths: each training sample draws its N_train uniformly from "
+                                        "prompt_demos..this (at most the query's task's other demos); validation keeps "
+                                        "prompt_demos (0 = every sample prompt_demos)")
     language: bool = option(False, help="feed the task instruction embedding (the `w/ lang` and MTL variants)")
     val_demos: int = option(2, range=(0, None), help="demonstrations per training task held out as validation queries")
     epochs: int = option(20, range=(1, None), help="passes over the training queries (paper: 200)")
@@ -96,6 +100,9 @@ class TrainConfig:
             self.language, self.prompt_demos = True, 0
         elif self.prompt_demos < 1:
             raise FieldError("prompt_demos", self.prompt_demos, "at least 1 (an ICIL model needs a prompt demo)")
+        if self.prompt_demos_max and self.prompt_demos_max < self.prompt_demos:
+            raise FieldError("prompt_demos_max", self.prompt_demos_max,
+                             f"0 (off) or at least prompt_demos ({self.prompt_demos})")
         if not 0 < self.lr_min <= self.lr:
             raise ValueError(f"lr={self.lr}, lr_min={self.lr_min}: need 0 < lr_min <= lr")
 

@@ -97,6 +97,9 @@ class ICILDataset:
             frame (training-only ground truth for :mod:`robossm_ros.train.auxiliary`; the cache must have it).
         gripper_lead: supervise the demonstrations' gripper command this many steps ahead (:func:`lead_gripper`;
             policy rollouts keep their labels); 0 = as recorded.
+        prompt_demos_max: varied prompt lengths: each sample draws its number of prompt demos uniformly from
+            ``prompt_demos..prompt_demos_max``, capped at the query's task's other demonstrations (0 = always
+            ``prompt_demos``). Seeded per sample like the rest of the draw.
 
     Raises:
         ValueError: a query's task has fewer than ``prompt_demos`` other episodes.
@@ -105,12 +108,13 @@ class ICILDataset:
     def __init__(self, cache: DemoCache, episodes: list[int], prompt_demos: int,
                  query_episodes: list[int] | None = None, augment: Augment | None = None,
                  language: dict[str, np.ndarray] | None = None, seed: int = 0, features=None,
-                 objects: bool = False, gripper_lead: int = 0):
+                 objects: bool = False, gripper_lead: int = 0, prompt_demos_max: int = 0):
         if objects and cache.object_pos is None:
             raise ValueError(f"{cache.root}: no bag of this cache recorded object poses (/object_poses)")
         self.cache, self.prompt_demos, self.augment, self.objects = cache, prompt_demos, augment, objects
         self.language, self.seed, self.features = language, seed, features
         self.gripper_lead = int(gripper_lead)
+        self.prompt_demos_max = max(int(prompt_demos_max), prompt_demos)
         self.by_task: dict[str, list[int]] = {}  # the prompt pool: demonstrations, never policy rollouts
         for i in episodes:
             if cache.episodes[i].prompt:
@@ -135,13 +139,21 @@ class ICILDataset:
         """This epoch's query order (a permutation of range(len(self)))."""
         return np.random.default_rng([self.seed, self.epoch, 7]).permutation(len(self))
 
-    def __getitem__(self, k: int) -> dict[str, np.ndarray]:
+    def draw(self, k: int) -> tuple[list[int], np.random.Generator]:
+        """Sample ``k``'s cache episodes (the prompt demos, then the query) and the generator that goes on to
+        draw its augmentation: both depend on (seed, epoch, k) only."""
         rng = np.random.default_rng([self.seed, self.epoch, k])
         q = self.queries[k]
-        task = self.cache.episodes[q].task
-        others = [i for i in self.by_task[task] if i != q]
-        prompt = list(rng.choice(others, size=self.prompt_demos, replace=False)) if self.prompt_demos else []
-        episodes = [int(i) for i in prompt + [q]]
+        others = [i for i in self.by_task[self.cache.episodes[q].task] if i != q]
+        n = self.prompt_demos
+        if self.prompt_demos_max > n:
+            n = min(int(rng.integers(n, self.prompt_demos_max + 1)), len(others))
+        prompt = list(rng.choice(others, size=n, replace=False)) if n else []
+        return [int(i) for i in prompt + [q]], rng
+
+    def __getitem__(self, k: int) -> dict[str, np.ndarray]:
+        episodes, rng = self.draw(k)
+        task = self.cache.episodes[episodes[-1]].task
         parts = [self.cache.frames(i) for i in episodes]
         sample = {}
         if self.features is not None:

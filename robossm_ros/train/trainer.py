@@ -187,7 +187,8 @@ class Trainer:
                                    cfg.aux_objects).to(self.device)
         self.train_set = ICILDataset(self.cache, self.train_eps, cfg.prompt_demos, augment=aug,
                                      language=language, seed=cfg.seed, features=self.features,
-                                     objects=self.aux is not None, gripper_lead=cfg.gripper_lead)
+                                     objects=self.aux is not None, gripper_lead=cfg.gripper_lead,
+                                     prompt_demos_max=cfg.prompt_demos_max)
         self.val_set = (ICILDataset(self.cache, self.train_eps + self.val_eps, cfg.prompt_demos,
                                     query_episodes=self.val_eps, language=language, seed=cfg.seed + 1,
                                     features=self.features, gripper_lead=cfg.gripper_lead)
@@ -237,6 +238,7 @@ class Trainer:
             return
         extra = {"train_config": recorded_config(self.cfg) | self.renderer,
                  "train_prompt_demos": self.cfg.prompt_demos,
+                 "train_prompt_demos_max": self.cfg.prompt_demos_max or self.cfg.prompt_demos,
                  "epoch": self.epoch, "step": self.step, "metrics": metrics,
                  "train_tasks": sorted({self.cache.episodes[i].task for i in self.train_eps}),
                  "cache_fingerprint": self.cache.fingerprint,

@@ -253,3 +253,14 @@ def test_prompt_swap_cli_errors_are_one_line(tmp_path, capsys):
     assert f"task {K_BBQ!r}: 0 demonstration bags available" in err and len(err.strip().splitlines()) == 1
     assert main(base + ["--tasks", KETCHUP, "--init-states", "40-49"]) == 1
     assert "belong to the prompt swap" in capsys.readouterr().err
+
+
+def test_prompt_averaging_scales_only_long_prompts_and_keeps_old_keys():
+    from robossm_ros.models.conditioning import averaged_prefill_gamma
+
+    assert averaged_prefill_gamma(1.0, 32, 2) == 1 / 16 and averaged_prefill_gamma(0.5, 8, 2) == 0.125
+    assert averaged_prefill_gamma(1.0, 2, 2) == 1.0 and averaged_prefill_gamma(0.75, 1, 2) == 0.75  # <= N_train
+    p = Point("m", "c", "libero_object", KETCHUP, 16, gamma=0.5)
+    assert "prefill_gamma" not in json.loads(p.key()) and p.prompt_gamma == 0.5  # old results files still resume
+    q = Point("m", "c", "libero_object", KETCHUP, 16, gamma=0.5, prefill_gamma=0.0625)
+    assert json.loads(q.key())["prefill_gamma"] == 0.0625 and q.prompt_gamma == 0.0625 and q.key() != p.key()

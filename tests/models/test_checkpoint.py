@@ -222,3 +222,25 @@ def test_the_image_size_a_checkpoint_takes_is_read_from_its_config(tmp_path):
     (tmp_path / "ckpt48" / CONFIG_FILE).write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match=r"config.json: key 'config.encoder.image_size': missing"):
         checkpoint_image_size(tmp_path / "ckpt48")
+
+
+def test_a_checkpoint_carries_the_gamma_it_is_served_at(saved, tmp_path):
+    from robossm_ros.models.conditioning import serving_gamma
+
+    assert load_policy(saved).test_gamma == 1.0  # records none: the trained model
+    edit_json(saved, lambda m: m.setdefault("extra", {}).update(test_gamma=0.5))
+    p = load_policy(saved)
+    assert p.test_gamma == 0.5
+    assert serving_gamma(p, 0) == 0.5 and serving_gamma(p, 0.75) == 0.75  # 0: the checkpoint's; else as given
+    for bad in (0, 1.5, "half", True):
+        edit_json(saved, lambda m, v=bad: m["extra"].update(test_gamma=v))
+        with pytest.raises(CheckpointError, match=r"config.json: key 'extra.test_gamma' is .*expected a beta-scaling"):
+            load_policy(saved)
+
+
+def test_eval_over_ros_serves_the_checkpoints_gamma_unless_told(saved):
+    from robossm_ros.ros.eval_over_ros import OverRosConfig, resolve_gamma
+
+    edit_json(saved, lambda m: m.setdefault("extra", {}).update(test_gamma=0.5))
+    assert resolve_gamma(OverRosConfig(checkpoint=str(saved), prompt_bags="bags")) == 0.5
+    assert resolve_gamma(OverRosConfig(checkpoint=str(saved), prompt_bags="bags", gamma=1.0)) == 1.0

@@ -163,3 +163,24 @@ def test_policy_rollouts_are_training_queries_never_prompts(demo_bags, tmp_path)
         n, recorded = cache.episodes[q].length, np.asarray(cache.frames(q)["actions"])
         want = recorded if q in rollouts else lead_gripper(recorded, 3)
         np.testing.assert_array_equal(led[k]["actions"][-n:], want.astype(np.float32))
+
+
+def test_varied_prompt_lengths_are_drawn_per_sample_and_capped(demo_bags, tmp_path):
+    cache = build_cache([demo_bags], tmp_path / "c", 32, quiet=True)
+    eps = list(range(len(cache.episodes)))  # 3 tasks x 4 demos: a query has 3 others
+    fixed = ICILDataset(cache, eps, prompt_demos=2, seed=3)
+    assert {len(fixed.draw(k)[0]) - 1 for k in range(len(fixed))} == {2}
+    varied = ICILDataset(cache, eps, prompt_demos=1, seed=3, prompt_demos_max=5)
+    counts = []
+    for epoch in range(6):
+        varied.set_epoch(epoch)
+        for k in range(len(varied)):
+            episodes, _ = varied.draw(k)
+            q = varied.queries[k]
+            assert episodes[-1] == q and q not in episodes[:-1] and len(set(episodes)) == len(episodes)
+            assert {cache.episodes[i].task for i in episodes} == {cache.episodes[q].task}
+            counts.append(len(episodes) - 1)
+            s = varied[k]  # the sample is made of exactly the drawn episodes
+            assert len(s["actions"]) == sum(cache.episodes[i].length for i in episodes)
+            assert varied.draw(k)[0] == episodes  # deterministic per (seed, epoch, k)
+    assert set(counts) == {1, 2, 3}  # drawn from 1..5, capped at the 3 other demos

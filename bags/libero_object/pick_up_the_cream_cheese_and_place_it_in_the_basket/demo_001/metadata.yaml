@@ -3,19 +3,23 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     robossm_ros.crc32: '{"/demo_info": "6deed40d", "/camera/agentview/image_raw":
-      "78c2c1dd", "/camera/wrist/image_raw": "56b05f37", "/joint_states": "6dd95354",
-      "/action": "57737de0"}'
+      "bdc88f36", "/camera/wrist/image_raw": "7d2b6816", "/joint_states": "ff6fbd3b",
+      "/action": "d90d3190", "/object_poses": "92f3376f"}'
     robossm_ros.format: demo-bag-1
+    robossm_ros.generation: '{"action_noise_max": 0.0, "action_noise_sigma": 0.0,
+      "expert_seed": 0, "hold_jitter": 0, "noise_dims": 6, "noise_schedule": "constant",
+      "render_revision": 2}'
+    robossm_ros.render_detail: fast
   duration:
     nanoseconds: 6350000000
   files:
   - duration:
       nanoseconds: 6350000000
-    message_count: 513
+    message_count: 641
     path: demo_001.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 513
+  message_count: 641
   relative_file_paths:
   - demo_001.mcap
   ros_distro: rosbags
@@ -78,4 +82,12 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 128
+    topic_metadata:
+      name: /object_poses
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: tf2_msgs/msg/TFMessage
+      type_description_hash: 
+        RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087
   version: 9

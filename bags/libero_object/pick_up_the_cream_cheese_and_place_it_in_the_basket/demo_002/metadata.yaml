@@ -3,19 +3,23 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     robossm_ros.crc32: '{"/demo_info": "2a4eaedd", "/camera/agentview/image_raw":
-      "02a56f52", "/camera/wrist/image_raw": "bfd0b065", "/joint_states": "4b6244d7",
-      "/action": "200d698b"}'
+      "1cad6303", "/camera/wrist/image_raw": "753a6f87", "/joint_states": "c3e29b4d",
+      "/action": "dd2a087e", "/object_poses": "e4c68749"}'
     robossm_ros.format: demo-bag-1
+    robossm_ros.generation: '{"action_noise_max": 0.0, "action_noise_sigma": 0.0,
+      "expert_seed": 0, "hold_jitter": 0, "noise_dims": 6, "noise_schedule": "constant",
+      "render_revision": 2}'
+    robossm_ros.render_detail: fast
   duration:
     nanoseconds: 7950000000
   files:
   - duration:
       nanoseconds: 7950000000
-    message_count: 641
+    message_count: 801
     path: demo_002.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 641
+  message_count: 801
   relative_file_paths:
   - demo_002.mcap
   ros_distro: rosbags
@@ -78,4 +82,12 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 160
+    topic_metadata:
+      name: /object_poses
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: tf2_msgs/msg/TFMessage
+      type_description_hash: 
+        RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087
   version: 9

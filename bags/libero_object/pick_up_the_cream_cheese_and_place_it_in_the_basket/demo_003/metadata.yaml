@@ -3,19 +3,23 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     robossm_ros.crc32: '{"/demo_info": "172e876d", "/camera/agentview/image_raw":
-      "5c3319cb", "/camera/wrist/image_raw": "10021f83", "/joint_states": "ae7a0ac1",
-      "/action": "1dc7c259"}'
+      "b0b4a83f", "/camera/wrist/image_raw": "f8e52f6a", "/joint_states": "f5116f94",
+      "/action": "06188ce0", "/object_poses": "8350842a"}'
     robossm_ros.format: demo-bag-1
+    robossm_ros.generation: '{"action_noise_max": 0.0, "action_noise_sigma": 0.0,
+      "expert_seed": 0, "hold_jitter": 0, "noise_dims": 6, "noise_schedule": "constant",
+      "render_revision": 2}'
+    robossm_ros.render_detail: fast
   duration:
     nanoseconds: 6650000000
   files:
   - duration:
       nanoseconds: 6650000000
-    message_count: 537
+    message_count: 671
     path: demo_003.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 537
+  message_count: 671
   relative_file_paths:
   - demo_003.mcap
   ros_distro: rosbags
@@ -78,4 +82,12 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 134
+    topic_metadata:
+      name: /object_poses
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: tf2_msgs/msg/TFMessage
+      type_description_hash: 
+        RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087
   version: 9

@@ -3,19 +3,23 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     robossm_ros.crc32: '{"/demo_info": "8f573cbd", "/camera/agentview/image_raw":
-      "46523b80", "/camera/wrist/image_raw": "c658e3a9", "/joint_states": "a1517960",
-      "/action": "57c9db0b"}'
+      "f7a5e401", "/camera/wrist/image_raw": "fca017db", "/joint_states": "08470d16",
+      "/action": "0ab9d381", "/object_poses": "1fef84fb"}'
     robossm_ros.format: demo-bag-1
+    robossm_ros.generation: '{"action_noise_max": 0.0, "action_noise_sigma": 0.0,
+      "expert_seed": 0, "hold_jitter": 0, "noise_dims": 6, "noise_schedule": "constant",
+      "render_revision": 2}'
+    robossm_ros.render_detail: fast
   duration:
     nanoseconds: 6900000000
   files:
   - duration:
       nanoseconds: 6900000000
-    message_count: 557
+    message_count: 696
     path: demo_001.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 557
+  message_count: 696
   relative_file_paths:
   - demo_001.mcap
   ros_distro: rosbags
@@ -78,4 +82,12 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 139
+    topic_metadata:
+      name: /object_poses
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: tf2_msgs/msg/TFMessage
+      type_description_hash: 
+        RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087
   version: 9

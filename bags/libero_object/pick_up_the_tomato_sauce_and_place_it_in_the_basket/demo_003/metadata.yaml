@@ -3,19 +3,23 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     robossm_ros.crc32: '{"/demo_info": "f5976fdd", "/camera/agentview/image_raw":
-      "2397b93b", "/camera/wrist/image_raw": "cf104e83", "/joint_states": "b4196971",
-      "/action": "2de71747"}'
+      "543aa17e", "/camera/wrist/image_raw": "68ea9626", "/joint_states": "344861e4",
+      "/action": "7b27cd30", "/object_poses": "2494ac91"}'
     robossm_ros.format: demo-bag-1
+    robossm_ros.generation: '{"action_noise_max": 0.0, "action_noise_sigma": 0.0,
+      "expert_seed": 0, "hold_jitter": 0, "noise_dims": 6, "noise_schedule": "constant",
+      "render_revision": 2}'
+    robossm_ros.render_detail: fast
   duration:
-    nanoseconds: 6250000000
+    nanoseconds: 6300000000
   files:
   - duration:
-      nanoseconds: 6250000000
-    message_count: 505
+      nanoseconds: 6300000000
+    message_count: 636
     path: demo_003.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 505
+  message_count: 636
   relative_file_paths:
   - demo_003.mcap
   ros_distro: rosbags
@@ -46,7 +50,7 @@ rosbag2_bagfile_information:
       type: robossm_ros_msgs/msg/DemoInfo
       type_description_hash: 
         RIHS01_c1ab38401e37859bd2d2dd54634838278d12707927c57ebc6150f45f9c8e15a5
-  - message_count: 126
+  - message_count: 127
     topic_metadata:
       name: /camera/agentview/image_raw
       offered_qos_profiles: []
@@ -54,7 +58,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 126
+  - message_count: 127
     topic_metadata:
       name: /camera/wrist/image_raw
       offered_qos_profiles: []
@@ -62,7 +66,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/Image
       type_description_hash: 
         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47
-  - message_count: 126
+  - message_count: 127
     topic_metadata:
       name: /joint_states
       offered_qos_profiles: []
@@ -70,7 +74,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 126
+  - message_count: 127
     topic_metadata:
       name: /action
       offered_qos_profiles: []
@@ -78,4 +82,12 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 127
+    topic_metadata:
+      name: /object_poses
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: tf2_msgs/msg/TFMessage
+      type_description_hash: 
+        RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087
   version: 9
