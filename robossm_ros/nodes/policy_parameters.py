@@ -111,8 +111,9 @@ class PolicyParameters:
                 change["clear"] = True
             else:
                 change["sources"] = bag_list(new["prompt_bags"])
-        if "gamma" in new and serving_gamma(control.policy, new["gamma"]) != control.prompt.gamma:
-            change["gamma"] = serving_gamma(control.policy, new["gamma"])
+        gamma = serving_gamma(control.policy, new["gamma"]) if "gamma" in new else control.prompt.gamma
+        if gamma != control.prompt.gamma:
+            change["gamma"] = gamma
         if "instruction" in new and control.policy.config.use_language:
             bags = change.get("sources", bag_list(self("prompt_bags")))
             change["language"], text = instruction_embedding(new["instruction"], bags)

@@ -236,32 +236,39 @@ PROMPT_CASES = [("wrong_size", "expected 32x32"), ("nan_joint", "must be finite"
                 ("fifo_storage", "not a regular file")]
 
 
-@pytest.mark.parametrize("name,says", PROMPT_CASES, ids=[c[0] for c in PROMPT_CASES])
-def test_prompt_bags_are_refused_naming_the_bag(corpus, tiny_checkpoint, name, says):
-    """What policy_node's prompt does with each (at start-up and at run time: the same code)."""
+def expect_prompt_refusal(checkpoint, good, bad, name: str, *says: str):
+    """A policy_node prompt of ``good`` told to add ``bad``: one clear line containing every ``says``, and the
+    prompt as it was (at start-up and at run time the node runs the same code). Returns the prompt manager."""
     from robossm_ros.models.checkpoint import load_policy
     from robossm_ros.nodes.prompt import PromptManager
 
-    root, bags = corpus
-    pm = PromptManager(load_policy(tiny_checkpoint), image_size=(SIZE, SIZE))
-    pm.set_sources([str(bags["good"])])
+    pm = PromptManager(load_policy(checkpoint), image_size=(SIZE, SIZE))
+    pm.set_sources([str(good)])
     state = pm.fresh_state()
     try:
         with _alarm(HANG_S):
-            pm.set_sources([str(bags["good"]), str(bags[name])])
+            pm.set_sources([str(good), str(bad)])
     except TimeoutError as exc:
         record(f"prompt {name}", "hang", str(exc))
         raise
     except ValueError as exc:
         msg = str(exc)
-        clear = str(bags[name]) in msg and says in msg and "\n" not in msg
+        clear = all(s in msg for s in says) and "\n" not in msg
         record(f"prompt {name}", "clear_error" if clear else "unclear", msg)
         assert clear, msg
     else:
         record(f"prompt {name}", "unclear", "accepted")
         pytest.fail(f"prompt bag {name} was accepted")
-    assert pm.sources == [str(bags["good"])] and pm.n_demos == 1  # the prompt as it was
+    assert pm.sources == [str(good)] and pm.n_demos == 1  # the prompt as it was
     assert pm.fresh_state().steps == state.steps
+    return pm
+
+
+@pytest.mark.parametrize("name,says", PROMPT_CASES, ids=[c[0] for c in PROMPT_CASES])
+def test_prompt_bags_are_refused_naming_the_bag(corpus, tiny_checkpoint, name, says):
+    """What policy_node's prompt does with each (at start-up and at run time: the same code)."""
+    root, bags = corpus
+    expect_prompt_refusal(tiny_checkpoint, bags["good"], bags[name], name, str(bags[name]), says)
 
 
 def test_an_unreadable_bag_directory_is_named(corpus, tiny_checkpoint, open_tmp):

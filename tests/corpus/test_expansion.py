@@ -25,7 +25,7 @@ from robossm_ros.data.cli import synthetic_episode
 from tests.data.bomb_helpers import alias_bomb, lying_chunk_bag
 
 from .conftest import TALLY, record
-from .test_bad_inputs import HANG_S, SIZE, _alarm, expect_clear_error, run_cli, tree_digest
+from .test_bad_inputs import HANG_S, SIZE, _alarm, expect_clear_error, expect_prompt_refusal, run_cli, tree_digest
 
 DEEP_JSON = "[" * 100_000 + "]" * 100_000
 
@@ -125,27 +125,8 @@ def test_train_and_offline_eval_refuse_naming_the_bag(bags, tiny_checkpoint, tmp
 @pytest.mark.parametrize("name", ["alias_bomb_9", "alias_bomb_7", "custom_data_int", "chunk_bomb"])
 def test_prompt_bags_are_refused_and_the_prompt_kept(bags, tiny_checkpoint, name):
     """What policy_node's prompt does with each (at start-up and at run time: the same code)."""
-    from robossm_ros.models.checkpoint import load_policy
-    from robossm_ros.nodes.prompt import PromptManager
-
-    pm = PromptManager(load_policy(tiny_checkpoint), image_size=(SIZE, SIZE))
-    pm.set_sources([str(bags["good"])])
-    try:
-        with _alarm(HANG_S):
-            pm.set_sources([str(bags["good"]), str(bags[name])])
-    except TimeoutError as exc:
-        record(f"prompt {name}", "hang", str(exc))
-        raise
-    except ValueError as exc:
-        msg = str(exc)
-        file, says = SAYS[name]
-        clear = str(bags[name] / file) in msg and says in msg and "\n" not in msg
-        record(f"prompt {name}", "clear_error" if clear else "unclear", msg)
-        assert clear, msg
-    else:
-        record(f"prompt {name}", "unclear", "accepted")
-        pytest.fail(f"prompt bag {name} was accepted")
-    assert pm.sources == [str(bags["good"])] and pm.n_demos == 1
+    file, says = SAYS[name]
+    expect_prompt_refusal(tiny_checkpoint, bags["good"], bags[name], name, str(bags[name] / file), says)
 
 
 def test_a_checkpoint_config_nested_900_levels_is_refused(tiny_checkpoint, tmp_path):
